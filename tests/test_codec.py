@@ -76,6 +76,25 @@ def test_subbin_exact_on_clean_codes() -> None:
         assert np.abs(d - x).max() < 1e-9
 
 
+def test_use_levels_ignores_the_finer_levels() -> None:
+    x = np.random.default_rng(4).random((3000, 3))
+    noisy = codec.encode(x, "hcce", 8)
+    noisy_levels = noisy.reshape(-1, 3, 8)
+    noisy_levels[..., 3:] = np.random.default_rng(5).random(noisy_levels[..., 3:].shape)  # levels 4-8: noise
+    noisy = noisy_levels.reshape(-1, 24)
+    clean3 = codec.decode(codec.encode(x, "hcce", 3), "hcce", 3)
+    assert np.array_equal(codec.decode(noisy, "hcce", 8, use_levels=3), clean3)  # exact: only levels 1-3 read
+    assert np.abs(clean3 - x).max() < 1e-9
+    assert np.abs(codec.decode(noisy, "hcce", 8) - x).max() > 0.05  # all levels: the noise spoils the decode
+    assert np.array_equal(codec.decode(noisy, "hcce", 8, use_levels=8), codec.decode(noisy, "hcce", 8))
+    bits = codec.encode(x, "hbce", 8)
+    assert np.array_equal(codec.decode(bits, "hbce", 8, use_levels=2), codec.decode(bits[:, [0, 1, 8, 9, 16, 17]],
+                                                                                     "hbce", 2))
+    for bad in (0, 9, True):
+        with pytest.raises(ValueError, match="use_levels"):
+            codec.decode(noisy, "hcce", 8, use_levels=bad)
+
+
 def test_hcce_single_level_flip_near_boundary_is_small() -> None:
     # x just below 1/2: flipping the mis-binarised level 1 moves x to the mirror point just above 1/2
     x = np.array([[0.5 - 1e-4, 0.25 - 1e-4, 0.75 + 1e-4]])

@@ -77,6 +77,32 @@ def test_exact_codes_recover_the_pose():
     assert e.mask[int(round(v)), int(round(u))]
 
 
+def test_decode_levels_skip_the_noisy_fine_levels():
+    """Codes exact at levels 1-3 and noise at 4-8: decoding 3 levels gives the labels back, all 8 do not."""
+    mesh, info = builtin_object("drill")
+    box = _box(mesh)
+    net, labels = _exact_network(mesh, info, box)
+    logits = net.model.logits.clone()
+    rng = torch.Generator().manual_seed(0)
+    for surface in range(2):
+        for axis in range(3):
+            first = 1 + surface * 24 + axis * 8
+            logits[0, first + 3:first + 8] = torch.randn(logits[0, first + 3:first + 8].shape, generator=rng) * 3
+    net.model.logits.copy_(logits)
+    image = np.zeros((240, 320, 3), np.uint8)
+    m = labels.mask
+    errors = {}
+    for use in (None, 3):
+        net.decode_levels = use
+        e = Estimator([net], seed=0).estimate(image, K, [BoxDetection(1, tuple(box), 1.0)])[0]
+        errors[use] = np.abs(e.front_xyz[m] - labels.front_xyz[m]).max(axis=-1)
+        if use == 3:
+            angle = np.degrees(np.arccos(np.clip((np.trace(e.R.T @ R_GT) - 1) / 2, -1, 1)))
+            assert e.success and angle < 0.1 and np.linalg.norm(e.t - T_GT) < 1.0
+    assert errors[3].max() < 1e-3  # level 3's continuous code places every point exactly
+    assert np.median(errors[None]) > info.size_xyz.min() / 2**6  # the noise scatters the 8-level decode
+
+
 def test_crop_mask_round_trip():
     crop = square_crop([100, 60, 40, 30], 1.5)
     n = 32

@@ -171,12 +171,15 @@ def code_bits(codes: Any, scheme: str = "hcce", levels: int = 8) -> Any:
     return _flatten_levels(_bits(ops, _levels_last(c, levels), scheme))
 
 
-def decode(codes: Any, scheme: str = "hcce", levels: int = 8, subbin: bool | None = None) -> Any:
+def decode(codes: Any, scheme: str = "hcce", levels: int = 8, subbin: bool | None = None,
+           use_levels: int | None = None) -> Any:
     """Codes [..., code_channels(scheme, levels)] -> coordinates [..., 3] in [0, 1].
 
     ``subbin`` (hcce only; ``None`` = :data:`DEFAULT_SUBBIN`): place x inside its finest segment with the
     continuous value of level L instead of returning the bin centre. hbce codes carry no sub-bin information
     and always decode to bin centres; cce decodes to the clipped code.
+    ``use_levels`` (hcce/hbce; ``None`` = all): decode from the first ``use_levels`` levels only, ignoring the
+    finer ones (for a network whose fine levels are still noise: see ``hccepose.train.select_decode_levels``).
     """
     _check_scheme(scheme, levels)
     ops = _Ops(codes)
@@ -185,6 +188,11 @@ def decode(codes: Any, scheme: str = "hcce", levels: int = 8, subbin: bool | Non
     if scheme == "cce":
         return ops.clip(c, 0.0, 1.0)
     c = _levels_last(c, levels)
+    if use_levels is not None:
+        if isinstance(use_levels, bool) or not 1 <= int(use_levels) <= levels:
+            raise ValueError(f"use_levels must be in [1, {levels}], got {use_levels!r}")
+        levels = int(use_levels)
+        c = c[..., :levels]
     bits = _bits(ops, c, scheme)
     weights = ops.like(0.5 ** np.arange(1, levels + 1), c)
     if subbin is None:

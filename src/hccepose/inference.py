@@ -48,6 +48,7 @@ class ObjectNetwork:
     input_size: int
     output_size: int
     crop_scale: float = 1.5
+    decode_levels: int | None = None  # decode from the first levels only (chosen at the end of training)
 
 
 @dataclass(eq=False)
@@ -97,6 +98,7 @@ class Estimator:
                 obj_id=int(meta["obj_id"]), model=model, info=meta["info"], scheme=meta["scheme"],
                 levels=int(meta["levels"]), input_size=int(meta["input_size"]),
                 output_size=int(meta["output_size"]), crop_scale=float(meta.get("crop_scale", 1.5)),
+                decode_levels=meta.get("decode_levels"),
             ))
         return cls(networks, device=device, **kwargs)
 
@@ -135,8 +137,10 @@ class Estimator:
         t2 = time.perf_counter()
         c = codec.code_channels(net.scheme, net.levels)
         codes_last = np.moveaxis(codes, 1, -1)  # [B, h, w, 2C]
-        front_xyz = codec.denormalise(codec.decode(codes_last[..., :c], net.scheme, net.levels), net.info)
-        back_xyz = codec.denormalise(codec.decode(codes_last[..., c:], net.scheme, net.levels), net.info)
+        use = net.decode_levels if net.scheme != "cce" else None
+        xyz = codec.denormalise(codec.decode(np.stack([codes_last[..., :c], codes_last[..., c:]]), net.scheme,
+                                             net.levels, use_levels=use), net.info)
+        front_xyz, back_xyz = xyz[0], xyz[1]
         t3 = time.perf_counter()
         shared = {"crop": (t1 - t0) * 1e3 / len(dets), "network": (t2 - t1) * 1e3 / len(dets),
                   "decode": (t3 - t2) * 1e3 / len(dets)}
