@@ -13,11 +13,18 @@ import trimesh
 
 from hccepose.bop import BopDataset, load_test_targets
 from hccepose.cli import main as cli_main
-from hccepose.mesh import Mesh, write_models_dir
+from hccepose.mesh import Mesh, load_models_dir, write_models_dir
 from hccepose.render import render_object
 from hccepose.synth import SynthConfig, SynthError, generate_split
 from hccepose.synth.annotate import annotate_image, box_of
-from hccepose.synth.scene import LayoutParams, camera_plane, look_at, sample_camera, sample_layout
+from hccepose.synth.scene import (
+    LayoutParams,
+    camera_plane,
+    look_at,
+    resting_poses,
+    sample_camera,
+    sample_layout,
+)
 from hccepose.synth.shapes import DISTRACTOR_SHAPES, box_mesh, distractor_mesh
 from hccepose.synth.textures import PROCEDURAL_KINDS, TextureSource, procedural_texture
 
@@ -161,6 +168,37 @@ def test_distractor_shapes_are_valid_centred_meshes(shape):
     np.testing.assert_allclose(box_centre, 0.0, atol=1e-9)
     assert np.ptp(m.vertices, axis=0).max() <= 100.0 + 1e-9
     assert m.uv.min() >= 0 and m.uv.max() <= 1
+
+
+def test_resting_poses_of_a_box_put_each_face_down_more_often_the_larger():
+    box = trimesh.creation.box((60.0, 40.0, 20.0))
+    poses = resting_poses(Mesh(np.asarray(box.vertices), np.asarray(box.faces)))
+    assert len(poses.probabilities) == 6 and poses.probabilities.sum() == pytest.approx(1.0)
+    down = [int(np.argmax(np.abs(R[2]))) for R in poses.rotations]  # model axis along world z
+    assert Counter(down) == {0: 2, 1: 2, 2: 2}
+    for R in poses.rotations:
+        assert np.allclose(R @ R.T, np.eye(3), atol=1e-9) and np.linalg.det(R) == pytest.approx(1.0)
+        assert np.max(np.abs(R[2])) == pytest.approx(1.0, abs=1e-9)  # a face exactly horizontal
+    p_axis = {a: sum(p for p, d in zip(poses.probabilities, down) if d == a) for a in range(3)}
+    assert p_axis[2] > p_axis[1] > p_axis[0]  # the 60 x 40 face (normal z) is the likeliest to end down
+
+
+def test_resting_layouts_lie_stably_on_the_plane(models):
+    """Every object touches z = 0 from above and its centre of mass is over its support polygon."""
+    from scipy.spatial import Delaunay
+
+    meshes, _ = load_models_dir(models)
+    params = LayoutParams(targets_per_scene=(3, 3), distractors=3, placement="resting")
+    for seed in range(3):
+        layout = sample_layout(np.random.default_rng(seed), meshes, {1: 75.0, 3: 80.0}, [1, 3], params,
+                               TextureSource(None))
+        for p in layout.targets + layout.distractors:
+            world = p.mesh.vertices @ p.R.T + p.t
+            assert world[:, 2].min() == pytest.approx(0.0, abs=1e-6)
+            tm = trimesh.Trimesh(p.mesh.vertices, p.mesh.faces, process=False)
+            com = (tm.center_mass if tm.is_watertight else tm.convex_hull.center_mass) @ p.R.T + p.t
+            contact = world[world[:, 2] < 1e-4, :2]
+            assert len(contact) >= 3 and Delaunay(contact).find_simplex(com[:2]) >= 0
 
 
 def test_look_at_points_the_optical_axis_at_the_target():
@@ -315,6 +353,7 @@ def test_models_without_info_are_computed_with_a_warning(tmp_path, caplog):
 @pytest.mark.parametrize("field, value, match", [
     ("scenes", 0, "scenes"), ("images_per_scene", -1, "images_per_scene"), ("min_visib", 1.5, "min_visib"),
     ("targets_per_scene", (3, 2), "targets_per_scene"), ("split", "a/b", "split"), ("distractors", -1, "distractors"),
+    ("placement", "floating", "placement"),
 ])
 def test_bad_config_names_the_field(models, tmp_path, field, value, match):
     with pytest.raises(ValueError, match=match):

@@ -29,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--targets", type=int, nargs=2, default=(2, 5), metavar=("MIN", "MAX"),
                         help="target instances per scene [2 5]")
     parser.add_argument("--distractors", type=int, default=3, help="procedural distractor objects per scene [3]")
+    parser.add_argument("--placement", choices=("mixed", "resting"), default="mixed",
+                        help="mixed: random orientations on, above and off the plane; resting: every object in a "
+                             "stable resting pose on the plane, as physics would drop it [mixed]")
     parser.add_argument("--textures-dir", metavar="DIR", help="images for backgrounds and textures (else procedural)")
     parser.add_argument("--min-visib", type=float, default=0.1,
                         help="an image needs a target with at least this visible fraction [0.1]")
@@ -43,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
         out=args.out, split=args.split, scenes=args.scenes, images_per_scene=args.images_per_scene, seed=args.seed,
         models_dir=args.models, objects=tuple(args.objects or ()),
         obj_ids=tuple(args.obj_ids) if args.obj_ids else None, width=args.width, height=args.height,
-        targets_per_scene=tuple(args.targets), distractors=args.distractors, textures_dir=args.textures_dir,
+        targets_per_scene=tuple(args.targets), distractors=args.distractors, placement=args.placement,
+        textures_dir=args.textures_dir,
         min_visib=args.min_visib, workers=args.workers, first_scene_id=args.first_scene_id,
         overwrite=args.overwrite, progress=not args.no_progress)
     try:

@@ -41,7 +41,15 @@ from hccepose.bop.images import DEPTH_MAX
 from hccepose.mesh import Mesh, load_models_dir, write_models_dir
 from hccepose.render import render_rgb
 from hccepose.synth.annotate import ImageAnnotation, annotate_image, projected_window
-from hccepose.synth.scene import CameraPose, LayoutParams, SceneLayout, camera_plane, sample_camera, sample_layout
+from hccepose.synth.scene import (
+    PLACEMENTS,
+    CameraPose,
+    LayoutParams,
+    SceneLayout,
+    camera_plane,
+    sample_camera,
+    sample_layout,
+)
 from hccepose.synth.textures import TextureSource
 
 log = logging.getLogger(__name__)
@@ -73,6 +81,7 @@ class SynthConfig:
     K: tuple[float, float, float, float] | None = None  # fx, fy, cx, cy; default BOP-like for the size
     targets_per_scene: tuple[int, int] = (2, 5)
     distractors: int = 3
+    placement: str = "mixed"  # "mixed" (random orientations, some in the air) | "resting" (stable poses on the plane)
     textures_dir: str | Path | None = None
     min_visib: float = 0.1
     visib_delta: float = 5.0
@@ -85,7 +94,7 @@ class SynthConfig:
     workers: int = 1
     overwrite: bool = False
     progress: bool = True
-    layout: LayoutParams = field(default_factory=LayoutParams)  # targets_per_scene/distractors come from above
+    layout: LayoutParams = field(default_factory=LayoutParams)  # targets_per_scene/distractors/placement: above
 
     def check(self) -> None:
         """Raise ValueError naming the bad field."""
@@ -112,6 +121,7 @@ class SynthConfig:
         need(self.K is None or (len(self.K) == 4 and self.K[0] > 0 and self.K[1] > 0), "K",
              "must be (fx, fy, cx, cy) with fx, fy > 0")
         need(self.obj_ids is None or len(self.obj_ids) > 0, "obj_ids", "must list at least one id")
+        need(self.placement in PLACEMENTS, "placement", f"must be one of {PLACEMENTS}")
 
     @property
     def rgb_ext(self) -> str:
@@ -396,7 +406,8 @@ def generate_split(cfg: SynthConfig) -> SynthSummary:
     textures = TextureSource(cfg.textures_dir)
     K = camera_matrix(cfg)
     split_dir = _prepare_output(cfg, meshes, infos, K)
-    layout = replace(cfg.layout, targets_per_scene=tuple(cfg.targets_per_scene), distractors=cfg.distractors)
+    layout = replace(cfg.layout, targets_per_scene=tuple(cfg.targets_per_scene), distractors=cfg.distractors,
+                     placement=cfg.placement)
     ctx = _Context(cfg, meshes, infos, obj_ids, K, textures, split_dir, layout)
     scene_ids = list(range(cfg.first_scene_id, cfg.first_scene_id + cfg.scenes))
     start = time.perf_counter()

@@ -1,5 +1,15 @@
 """Random scene layouts and cameras: target objects and distractors on and above a ground plane and in the
-air, cameras around the scene looking at it. The world frame has z up and the plane at z = 0 (mm)."""
+air, cameras around the scene looking at it. The world frame has z up and the plane at z = 0 (mm).
+
+Two placements (``LayoutParams.placement``):
+
+- ``"mixed"``: uniformly random orientations, lying on the plane, hovering just above it or in the air
+  (:data:`PLACEMENT_MODES`): every view of an object is equally likely.
+- ``"resting"``: every object lies on the plane in one of its stable resting poses (a face of its convex hull
+  that holds the centre of mass above it, drawn with its quasi-static probability, see :func:`resting_poses`),
+  turned about the vertical by a uniform angle: what dropping objects on a table gives (BlenderProc's physics
+  for BOP's PBR images, and the real test scenes of most BOP datasets).
+"""
 
 from __future__ import annotations
 
@@ -10,8 +20,9 @@ import numpy as np
 from hccepose.mesh import Mesh
 from hccepose.synth.shapes import distractor_mesh, ground_plane
 
-#: probabilities of an object lying on the plane, hovering just above it, or floating in the air
+#: probabilities of an object lying on the plane, hovering just above it, or floating in the air ("mixed")
 PLACEMENT_MODES = (("on", 0.5), ("above", 0.3), ("air", 0.2))
+PLACEMENTS = ("mixed", "resting")
 
 
 @dataclass
@@ -60,6 +71,7 @@ class LayoutParams:
     roll_deg: float = 30.0
     look_at_jitter: float = 0.15  # times scale
     overlap: float = 0.85  # bounding spheres may overlap down to this fraction of the sum of radii
+    placement: str = "mixed"  # "mixed" | "resting" (see the module docstring)
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -71,6 +83,55 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
     ])
+
+
+@dataclass(frozen=True)
+class RestingPoses:
+    """Stable resting orientations of a mesh on the plane z = 0: ``rotations`` [n, 3, 3] (model to world, the
+    resting face down) and their quasi-static ``probabilities`` [n] (summing to 1)."""
+
+    rotations: np.ndarray
+    probabilities: np.ndarray
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        """A random resting rotation, turned about the world z axis by a uniform angle."""
+        k = int(rng.choice(len(self.probabilities), p=self.probabilities))
+        return rotation_z(rng.uniform(0.0, 2.0 * np.pi)) @ self.rotations[k]
+
+
+def rotation_z(angle: float) -> np.ndarray:
+    """Rotation by ``angle`` radians about the z axis."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def resting_poses(mesh: Mesh) -> RestingPoses:
+    """The stable resting poses of ``mesh`` (trimesh's quasi-static analysis of its convex hull faces).
+
+    The centre of mass is that of the solid when the mesh is closed, else that of its convex hull (open
+    primitives such as the uv-mapped distractors).
+    """
+    import trimesh
+
+    tm = trimesh.Trimesh(np.asarray(mesh.vertices, float), np.asarray(mesh.faces), process=False)
+    com = tm.center_mass if tm.is_watertight and tm.volume > 0 else tm.convex_hull.center_mass
+    transforms, probs = trimesh.poses.compute_stable_poses(tm, center_mass=com)
+    probs = np.asarray(probs, float)
+    if len(probs) == 0 or not probs.sum() > 0:
+        raise ValueError(f"mesh {mesh.name!r}: no stable resting pose found (is it degenerate?)")
+    return RestingPoses(np.asarray(transforms, float)[:, :3, :3].copy(), probs / probs.sum())
+
+
+_RESTING_CACHE: dict[int, tuple[Mesh, RestingPoses]] = {}
+
+
+def cached_resting_poses(mesh: Mesh) -> RestingPoses:
+    """:func:`resting_poses`, computed once per mesh object (the targets recur in every scene)."""
+    hit = _RESTING_CACHE.get(id(mesh))
+    if hit is None or hit[0] is not mesh:
+        hit = (mesh, resting_poses(mesh))
+        _RESTING_CACHE[id(mesh)] = hit
+    return hit[1]
 
 
 def look_at(position: np.ndarray, target: np.ndarray, roll: float = 0.0,
@@ -96,18 +157,23 @@ def _mode(rng: np.random.Generator) -> str:
 
 
 def place_objects(rng: np.random.Generator, meshes: list[Mesh], area_radius: float, scale: float,
-                  overlap: float, occupied: list[tuple[np.ndarray, float]], tries: int = 30) -> list[Placed | None]:
+                  overlap: float, occupied: list[tuple[np.ndarray, float]], tries: int = 30,
+                  resting: list[RestingPoses] | None = None) -> list[Placed | None]:
     """Random poses for ``meshes`` in a disc of ``area_radius`` on and above the plane; a mesh that finds
-    no place free of the ``occupied`` bounding spheres (updated in place) in ``tries`` gets None."""
+    no place free of the ``occupied`` bounding spheres (updated in place) in ``tries`` gets None.
+    ``resting`` (one per mesh): lay each mesh on the plane in one of its resting poses instead."""
     out: list[Placed | None] = []
-    for mesh in meshes:
+    for i, mesh in enumerate(meshes):
         radius = float(np.linalg.norm(mesh.vertices, axis=1).max())
         placed = None
         for _ in range(tries):
-            R = random_rotation(rng)
+            R = random_rotation(rng) if resting is None else resting[i].sample(rng)
             r, phi = area_radius * np.sqrt(rng.random()), rng.uniform(0, 2 * np.pi)
-            mode = _mode(rng)
-            lift = {"on": 0.0, "above": rng.uniform(0.02, 0.3), "air": rng.uniform(0.3, 1.5)}[mode] * scale
+            if resting is None:
+                mode = _mode(rng)
+                lift = {"on": 0.0, "above": rng.uniform(0.02, 0.3), "air": rng.uniform(0.3, 1.5)}[mode] * scale
+            else:
+                lift = 0.0
             z = lift - (mesh.vertices @ R[2]).min()
             t = np.array([r * np.cos(phi), r * np.sin(phi), z])
             if all(np.linalg.norm(t - c) >= overlap * (radius + rc) for c, rc in occupied):
@@ -129,7 +195,9 @@ def sample_layout(rng: np.random.Generator, meshes: dict[int, Mesh], diameters: 
     n_objects = len(ids) + params.distractors
     area = scale * np.sqrt(n_objects) / 2 * rng.uniform(*params.area_radius)
     occupied: list[tuple[np.ndarray, float]] = []
-    placed = place_objects(rng, [meshes[i] for i in ids], area, scale, params.overlap, occupied)
+    rest = params.placement == "resting"
+    placed = place_objects(rng, [meshes[i] for i in ids], area, scale, params.overlap, occupied,
+                           resting=[cached_resting_poses(meshes[i]) for i in ids] if rest else None)
     targets = []
     for obj_id, p in zip(ids, placed):
         if p is not None:
@@ -137,7 +205,9 @@ def sample_layout(rng: np.random.Generator, meshes: dict[int, Mesh], diameters: 
             targets.append(p)
     d_meshes = [distractor_mesh(rng, mean_diam * rng.uniform(*params.distractor_size), textures.sample(rng, 128, 128))
                 for _ in range(params.distractors)]
-    distractors = [p for p in place_objects(rng, d_meshes, area, scale, params.overlap, occupied) if p is not None]
+    d_resting = [resting_poses(m) for m in d_meshes] if rest else None
+    distractors = [p for p in place_objects(rng, d_meshes, area, scale, params.overlap, occupied, resting=d_resting)
+                   if p is not None]
     return SceneLayout(targets, distractors, plane_half=area + scale, plane_texture=textures.sample(rng, 512, 512),
                        scale=scale, area_radius=area)
 
