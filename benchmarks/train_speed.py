@@ -1,6 +1,6 @@
 """Training throughput on this machine: one JSON object on stdout.
 
-- ``networks``: per preset (resnet34, effnet-b4, small at their own input sizes) training samples/s of
+- ``networks``: per preset (resnet34, effnet-b4, small, lite at their own input sizes) training samples/s of
   network + hierarchical loss + Adam step on random inputs (``--iterations`` timed steps after one warm-up),
   and the peak memory of that (CUDA: max allocated; CPU: growth of the process's peak RSS, each preset in its
   own subprocess so the figures do not mix).
@@ -22,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-PRESET_NAMES = ("resnet34", "effnet-b4", "small")
+PRESET_NAMES = ("resnet34", "effnet-b4", "small", "lite")
 
 
 def _rss_mb() -> float:

@@ -127,6 +127,23 @@ def test_deterministic_per_seed_epoch_index(tiny):
     assert torch.equal(torch.stack(serial), batched)
 
 
+def test_image_cache_gives_the_same_samples_and_reads_each_file_once(tiny, monkeypatch):
+    import hccepose.data.dataset as dataset_module
+
+    plain, cached = _dataset(tiny), _dataset(tiny, cache_images=True)
+    reads = []
+    real_read_rgb = dataset_module.read_rgb
+    monkeypatch.setattr(dataset_module, "read_rgb", lambda path: reads.append(path) or real_read_rgb(path))
+    keys = [(e, i) for e in range(3) for i in range(len(plain))]
+    for key in keys:
+        a, b = plain[key], cached[key]
+        for k in ("image", "mask", "label_mask", "front_codes", "back_codes"):
+            assert torch.equal(a[k], b[k]), (key, k)
+    images = {inst.rgb_path for inst in plain.instances}
+    assert len(reads) == len(keys) + len(images)  # plain: every sample; cached: each image once
+    assert set(cached._rgb_cache) == images
+
+
 def test_augmentation_is_seeded_and_keeps_format():
     chain = build_augmentation(p=1.0)
     img = np.random.default_rng(1).integers(0, 256, (64, 64, 3), dtype=np.uint8)

@@ -10,7 +10,8 @@ from hccepose.demo import DemoConfig, run_demo
 
 def test_demo_runs_and_caches(tmp_path):
     cfg = DemoConfig(out=str(tmp_path / "demo"), minutes=0.03, train_scenes=1, test_scenes=1, images_per_scene=2,
-                     test_images_per_scene=2, width=160, height=120, batch_size=2, workers=0, progress=False)
+                     test_images_per_scene=2, width=160, height=120, batch_size=2, workers=0, loader_workers=0,
+                     progress=False)
     first = run_demo(cfg)
     out = tmp_path / "demo"
     assert first["synth"]["cached"] is False and first["training"]["cached"] is False

@@ -103,6 +103,15 @@ def test_decode_levels_skip_the_noisy_fine_levels():
     assert np.median(errors[None]) > info.size_xyz.min() / 2**6  # the noise scatters the 8-level decode
 
 
+def test_inlier_threshold_is_the_papers_2px_unless_output_pixels_are_wider():
+    from hccepose.geometry import CropBox
+
+    est = Estimator([])
+    assert est.inlier_threshold(CropBox(100.0, 100.0, 150.0), 128) == 2.0  # 1.17 px per output pixel
+    assert est.inlier_threshold(CropBox(100.0, 100.0, 224.0), 32) == pytest.approx(1.5 * 7.0)
+    assert Estimator([], threshold_px=3.0, threshold_output_px=0.0).inlier_threshold(CropBox(0, 0, 999.0), 8) == 3.0
+
+
 def test_crop_mask_round_trip():
     crop = square_crop([100, 60, 40, 30], 1.5)
     n = 32

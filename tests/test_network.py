@@ -19,7 +19,7 @@ from hccepose.model.network import (
 )
 
 
-@pytest.mark.parametrize("name, trunk_size", [("small", 8), ("resnet34", 32), ("effnet-b4", 32)])
+@pytest.mark.parametrize("name, trunk_size", [("small", 8), ("resnet34", 32), ("effnet-b4", 32), ("lite", 8)])
 def test_output_shape_and_stride(name: str, trunk_size: int) -> None:
     torch.manual_seed(0)
     cfg = PRESETS[name]
@@ -37,6 +37,24 @@ def test_output_shape_and_stride(name: str, trunk_size: int) -> None:
     assert torch.isfinite(out).all()
     # The two batch items differ, so the output is not a constant.
     assert (out[0] - out[1]).abs().max() > 0
+
+
+def test_lite_trunk_widths_and_output_strides() -> None:
+    for stride, deep in ((8, 12), (16, 6)):
+        cfg = PRESETS["lite"].replace(input_size=96, output_size=48, output_stride=stride, widths=(8, 16, 24, 40))
+        net = build_network(cfg).eval()
+        with torch.no_grad():
+            s2, s4, s_deep = net.trunk(torch.randn(1, 3, 96, 96))
+        assert (s2.shape[1], s4.shape[1], s_deep.shape[1]) == (8, 16, 40)
+        assert (s2.shape[-1], s4.shape[-1], s_deep.shape[-1]) == (48, 24, deep)
+    dilations = {m.dilation for m in build_network("lite").trunk.layer4.modules() if isinstance(m, torch.nn.Conv2d)}
+    assert dilations == {(1, 1), (2, 2)}  # 3x3 convs of the 1/16 stage dilated 2 at output stride 8
+    small = sum(p.numel() for p in build_network("lite").parameters())
+    assert small < 0.2 * sum(p.numel() for p in build_network("small").parameters())
+    with pytest.raises(ValueError, match="widths"):
+        NetworkConfig(backbone="lite", widths=(8, 16, 24))
+    with pytest.raises(ValueError, match="1/16 at most"):
+        build_network(PRESETS["lite"].replace(output_stride=32))
 
 
 def test_scheme_and_levels_set_channels() -> None:

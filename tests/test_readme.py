@@ -25,7 +25,7 @@ EXTRA = {
     "train": ["--preset", "small", "--workers", "0", "--device", "cpu", "--no-progress", "--input-size", "64"],
     "demo": ["--minutes", "0.05", "--train-scenes", "1", "--test-scenes", "1", "--images-per-scene", "2",
              "--test-images-per-scene", "2", "--width", "160", "--height", "120", "--batch-size", "2",
-             "--workers", "0", "--out", "demo-out"],
+             "--workers", "0", "--loader-workers", "0", "--out", "demo-out"],
 }
 #: the multi-node example runs as one node on this machine.
 MULTI_NODE = {"--nnodes": "1", "--master_addr": "127.0.0.1"}

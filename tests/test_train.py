@@ -166,6 +166,20 @@ def test_cli_train_and_resume(root, tmp_path):
     assert main(["train", "--dataset", str(root), "--obj-id", "1", "--config", str(tmp_path / "nope.yaml")]) == 2
 
 
+def test_cli_lite_preset_with_the_cpu_schedule(root, tmp_path):
+    from hccepose.cli import main
+    from hccepose.config import load_config
+
+    out = tmp_path / "lite"
+    assert main(["train", "--dataset", str(root), "--obj-id", "1", "--preset", "lite", "--input-size", "32",
+                 "--iterations", "3", "--batch-size", "2", "--workers", "0", "--lr-schedule", "cosine",
+                 "--warmup-steps", "2", "--cache-images", "--out", str(out), "--no-progress"]) == 0
+    cfg = load_config(out / "config.yaml")
+    assert (cfg.preset, cfg.lr_schedule, cfg.warmup_steps, cfg.cache_images) == ("lite", "cosine", 2, True)
+    _, meta = load_checkpoint(out / "last.pt")
+    assert meta["network"].backbone == "lite" and meta["input_size"] == 32 and meta["step"] == 3
+
+
 def test_time_budget_progress_total():
     from hccepose.train import _projected_total
 
@@ -174,3 +188,62 @@ def test_time_budget_progress_total():
     assert _projected_total(100, 100, 60.0, cfg) == 200
     assert _projected_total(100, 100, 60.0, TrainConfig(minutes=2.0, iterations=150)) == 150
     assert _projected_total(0, 0, 0.0, cfg) == 10_000
+
+
+def test_lr_schedule_warms_up_then_follows_the_cosine_to_its_floor():
+    from hccepose.train import lr_factor
+
+    cfg = TrainConfig(lr_schedule="cosine", warmup_steps=10, lr_final_factor=0.1, iterations=100)
+    assert lr_factor(cfg, 0, 0.0) == pytest.approx(0.1)  # warm-up: (step + 1) / 10
+    assert lr_factor(cfg, 9, 0.09) == pytest.approx(0.1 + 0.9 * 0.5 * (1 + np.cos(np.pi * 0.09)))
+    assert lr_factor(cfg, 50, 0.5) == pytest.approx(0.55)  # half way: the mean of 1 and the floor
+    assert lr_factor(cfg, 99, 1.0) == pytest.approx(0.1) and lr_factor(cfg, 99, 1.7) == pytest.approx(0.1)
+    assert lr_factor(TrainConfig(), 5, 0.5) == 1.0  # the paper's default: constant
+    with pytest.raises(ValueError, match="lr_schedule"):
+        TrainConfig(lr_schedule="step")
+
+
+def test_cosine_run_logs_the_decaying_rate(root, tmp_path):
+    result = train(_cfg(root, tmp_path / "c", iterations=6, lr=1e-3, lr_schedule="cosine", lr_final_factor=0.0))
+    lrs = [h["lr"] for h in result.history]
+    assert lrs == sorted(lrs, reverse=True) and lrs[0] == pytest.approx(1e-3) and len(lrs) == 6
+    assert lrs[-1] == pytest.approx(1e-3 * 0.5 * (1 + np.cos(np.pi * 5 / 6)))  # the rate of step 5 (0-based)
+
+
+class _FixedLogits(torch.nn.Module):
+    def __init__(self, logits: torch.Tensor):
+        super().__init__()
+        self.register_buffer("logits", logits)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.logits.expand(x.shape[0], -1, -1, -1)
+
+
+def test_decode_levels_stop_where_the_codes_turn_to_noise(root):
+    """A stand-in network with the sample's exact codes at levels 1-3 and noise at 4-8: decode 3 levels."""
+    from hccepose.train import select_decode_levels
+
+    cfg = _cfg(root, "unused", augment=False, dzi=False)
+    ds = BopDataset(root)
+    mesh, info = load_object(ds, TINY_OBJ_ID)
+    train_ds, _ = build_datasets(cfg, network_config(cfg), mesh, info, ds)
+    train_ds.instances = train_ds.instances[:1]
+    sample = train_ds[0]
+    codes = torch.stack([sample["front_codes"], sample["back_codes"]]).view(2, 3, 8, 16, 16).clone()
+    codes[:, :, 3:] = torch.rand(codes[:, :, 3:].shape, generator=torch.Generator().manual_seed(0))
+    p = codes.view(48, 16, 16).clamp(1e-6, 1 - 1e-6)
+    logits = torch.cat([(sample["label_mask"] * 24 - 12)[None], torch.log(p / (1 - p))])[None]
+    levels, accuracy = select_decode_levels(_FixedLogits(logits), train_ds, torch.device("cpu"))
+    assert levels == 3 and len(accuracy) == 8
+    assert accuracy[0] == accuracy[1] == accuracy[2] == 1.0  # exact up to level 3 (sub-bin decoding)
+    assert max(accuracy[3:]) < 0.9
+
+
+def test_final_checkpoint_names_its_decode_levels(root, tmp_path):
+    result = train(_cfg(root, tmp_path / "d", iterations=2))
+    _, meta = load_checkpoint(result.last_checkpoint)
+    assert meta["decode_levels"] in range(1, 9)
+    rec = [json.loads(line) for line in (tmp_path / "d" / "metrics.jsonl").read_text().splitlines()]
+    chosen = [r for r in rec if r["kind"] == "decode_levels"]
+    assert len(chosen) == 1 and chosen[0]["decode_levels"] == meta["decode_levels"]
+    assert len(chosen[0]["coord_5_by_levels"]) == 8

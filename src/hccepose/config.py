@@ -28,6 +28,9 @@ except ImportError:  # pragma: no cover - Python 3.10 without tomli
         tomllib = None
 
 
+LR_SCHEDULES = ("constant", "cosine")
+
+
 class ConfigError(ValueError):
     """A config file or mapping that does not fit its dataclass (names the source and the key)."""
 
@@ -57,6 +60,7 @@ class TrainConfig:
     dzi_scale: tuple[float, float] = (0.75, 1.25)
     augment: bool = True
     augment_p: float = 0.8
+    cache_images: bool = False  # keep decoded images in memory in each loader worker (~1 MB per VGA image)
     # loss (paper Sec. 3.3; defaults from the authors' code)
     gamma: float = 3.0
     sigma: float = 3.0
@@ -66,10 +70,13 @@ class TrainConfig:
     # optimisation
     batch_size: int = 24
     lr: float = 2e-4
+    lr_schedule: str = "constant"  # "constant" | "cosine" (to lr_final_factor * lr at the end of the run)
+    lr_final_factor: float = 0.01
+    warmup_steps: int = 0  # linear warm-up from lr / warmup_steps
     iterations: int = 50000
     workers: int = 2
     device: str = "auto"  # "auto" | "cpu" | "cuda" | "cuda:N"
-    amp: bool = True  # mixed precision, used on CUDA only
+    amp: bool = True  # mixed precision: float16 on CUDA, bfloat16 on CPUs with native bf16 (AMX / AVX512-BF16)
     sync_bn: bool = False  # SyncBatchNorm under DDP
     seed: int = 0
     minutes: float | None = None  # wall-clock budget; the run stops (and checkpoints) when it is spent
@@ -106,6 +113,12 @@ class TrainConfig:
             raise ConfigError(f"TrainConfig.augment_p must be in [0, 1], got {self.augment_p!r}")
         if self.crop_scale <= 0 or len(self.dzi_scale) != 2 or not 0 < self.dzi_scale[0] <= self.dzi_scale[1]:
             raise ConfigError(f"TrainConfig.crop_scale/dzi_scale invalid: {self.crop_scale!r}, {self.dzi_scale!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(f"TrainConfig.lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        if not 0.0 <= self.lr_final_factor <= 1.0:
+            raise ConfigError(f"TrainConfig.lr_final_factor must be in [0, 1], got {self.lr_final_factor!r}")
+        if self.warmup_steps < 0:
+            raise ConfigError(f"TrainConfig.warmup_steps must be >= 0, got {self.warmup_steps!r}")
         if self.weighting not in ("h0", "h1", "h3"):
             raise ConfigError(f"TrainConfig.weighting must be h0, h1 or h3, got {self.weighting!r}")
         if self.minutes is not None and self.minutes <= 0:

@@ -26,19 +26,26 @@ log = logging.getLogger(__name__)
 class DemoConfig:
     out: str = "hccepose-demo"
     object: str | None = None  # built-in object name; None: the default asymmetric one
-    minutes: float = 10.0  # training budget
+    minutes: float = 13.0  # training budget
     train_scenes: int = 20
     test_scenes: int = 4
     images_per_scene: int = 15
     test_images_per_scene: int = 10
     width: int = 640
     height: int = 480
+    placement: str = "resting"  # objects at rest on the table, as physics drops them (synth --placement)
+    # CPU-budget training (the paper: resnet34 at 256 px, 8 levels, lr 2e-4 constant, predicted-mask code loss,
+    # ~50k GPU iterations): the narrow "lite" network at 64 -> 32 px, 4 code levels (the ones a few thousand
+    # steps can learn), a warmed-up cosine from 3e-3, GT-mask code loss; bfloat16 where the CPU has it.
+    preset: str = "lite"
+    levels: int = 4
     batch_size: int = 16
-    # CPU-budget training choices (the paper's 2e-4 and predicted-mask code loss need ~50k GPU iterations):
-    input_size: int = 96  # small preset crop; output 48 x 48
-    lr: float = 1e-3
-    code_mask: str = "gt"  # code loss on the GT visible mask from the first step
-    workers: int = 2
+    lr: float = 3e-3
+    lr_schedule: str = "cosine"
+    warmup_steps: int = 100
+    code_mask: str = "gt"
+    workers: int = 2  # synthesis processes
+    loader_workers: int = 1  # data-loading processes while training (the network uses the other core)
     seed: int = 0
     device: str = "cpu"
     fresh: bool = False
@@ -65,14 +72,14 @@ def build_dataset(cfg: DemoConfig, obj: str, dataset: Path) -> dict:
 
     key = {"object": obj, "train_scenes": cfg.train_scenes, "test_scenes": cfg.test_scenes,
            "images_per_scene": cfg.images_per_scene, "test_images_per_scene": cfg.test_images_per_scene,
-           "width": cfg.width, "height": cfg.height, "seed": cfg.seed}
+           "width": cfg.width, "height": cfg.height, "seed": cfg.seed, "placement": cfg.placement}
     marker = dataset / "demo_dataset.json"
     if _cached(marker, key):
         return {"cached": True}
     if dataset.exists():
         shutil.rmtree(dataset)
     common = {"out": dataset, "objects": (obj,), "width": cfg.width, "height": cfg.height,
-              "workers": max(1, cfg.workers), "progress": cfg.progress}
+              "workers": max(1, cfg.workers), "progress": cfg.progress, "placement": cfg.placement}
     train = generate_split(SynthConfig(split="train_pbr", scenes=cfg.train_scenes,
                                        images_per_scene=cfg.images_per_scene, seed=cfg.seed, distractors=3,
                                        **common))
@@ -88,20 +95,21 @@ def train_network(cfg: DemoConfig, dataset: Path, run_dir: Path) -> dict:
     from hccepose.config import TrainConfig
     from hccepose.train import train
 
-    key = {"dataset": str(dataset.resolve()), "minutes": cfg.minutes, "batch_size": cfg.batch_size,
-           "seed": cfg.seed, "device": cfg.device, "input_size": cfg.input_size, "lr": cfg.lr,
-           "code_mask": cfg.code_mask}
+    settings = {"preset": cfg.preset, "levels": cfg.levels, "lr": cfg.lr, "lr_schedule": cfg.lr_schedule,
+                "warmup_steps": cfg.warmup_steps, "code_mask": cfg.code_mask, "batch_size": cfg.batch_size,
+                "minutes": cfg.minutes, "seed": cfg.seed, "device": cfg.device}
+    made_by = dataset / "demo_dataset.json"  # a rebuilt dataset invalidates the run
+    key = {"dataset": str(dataset.resolve()), "dataset_settings": json.loads(made_by.read_text()) if made_by.is_file()
+           else None, **settings}
     marker = run_dir / "demo_run.json"
     if _cached(marker, key) and (run_dir / "last.pt").is_file():
         return {"cached": True}
     if run_dir.exists():
         shutil.rmtree(run_dir)
     result = train(TrainConfig(
-        dataset=str(dataset), obj_id=1, split="train_pbr", out=str(run_dir), preset="small",
-        input_size=cfg.input_size, lr=cfg.lr, code_mask=cfg.code_mask, batch_size=cfg.batch_size,
-        iterations=1_000_000, minutes=cfg.minutes, workers=cfg.workers,
-        device=cfg.device, seed=cfg.seed, val_split=None,
-        progress=cfg.progress, checkpoint_interval=200,
+        dataset=str(dataset), obj_id=1, split="train_pbr", out=str(run_dir), iterations=1_000_000,
+        workers=cfg.loader_workers, cache_images=True, val_split=None, progress=cfg.progress,
+        checkpoint_interval=500, **settings,
     ))
     _mark(marker, key)
     return {"cached": False, "steps": result.steps, "status": result.status, "seconds": round(result.seconds, 1),
@@ -178,7 +186,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fresh", action="store_true", help="rebuild the dataset and retrain")
     parser.add_argument("--device", default=d.device, help="cpu or cuda")
     parser.add_argument("--seed", type=int, default=d.seed)
-    parser.add_argument("--workers", type=int, default=d.workers, help="processes for synthesis and loading")
+    parser.add_argument("--workers", type=int, default=d.workers, help="processes for synthesis")
+    parser.add_argument("--loader-workers", type=int, default=d.loader_workers,
+                        help="data-loading processes while training (0: in the training process)")
     size = parser.add_argument_group("dataset size (defaults fit the 15-minute budget)")
     for name in ("train_scenes", "test_scenes", "images_per_scene", "test_images_per_scene", "width", "height",
                  "batch_size"):
@@ -188,8 +198,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     cfg = DemoConfig(out=args.out, object=args.object, minutes=args.minutes, fresh=args.fresh, device=args.device,
-                     seed=args.seed, workers=args.workers, train_scenes=args.train_scenes,
-                     test_scenes=args.test_scenes, images_per_scene=args.images_per_scene,
+                     seed=args.seed, workers=args.workers, loader_workers=args.loader_workers,
+                     train_scenes=args.train_scenes, test_scenes=args.test_scenes,
+                     images_per_scene=args.images_per_scene,
                      test_images_per_scene=args.test_images_per_scene, width=args.width, height=args.height,
                      batch_size=args.batch_size)
     run_demo(cfg)

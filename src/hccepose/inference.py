@@ -77,7 +77,10 @@ class Estimator:
     """Pose estimation with one trained network per object id."""
 
     def __init__(self, networks: Sequence[ObjectNetwork], device: str = "cpu", strategy: str = "bfu",
-                 iterations: int = 150, threshold_px: float = 2.0, seed: int = 0):
+                 iterations: int = 150, threshold_px: float = 2.0, threshold_output_px: float = 1.5, seed: int = 0):
+        """``threshold_px``: the RANSAC inlier threshold in image pixels (the paper's 2 px), raised per crop to
+        ``threshold_output_px`` network output pixels when those are larger (a coarse output, or a large
+        object: a crop of side s at output size n makes each output pixel s / n image pixels wide)."""
         self.networks = {n.obj_id: n for n in networks}
         if len(self.networks) != len(networks):
             raise ValueError("two checkpoints are for the same object id")
@@ -85,6 +88,11 @@ class Estimator:
         for net in self.networks.values():
             net.model.to(self.device).eval()
         self.strategy, self.iterations, self.threshold_px, self.seed = strategy, iterations, threshold_px, seed
+        self.threshold_output_px = threshold_output_px
+
+    def inlier_threshold(self, crop: CropBox, output_size: int) -> float:
+        """The RANSAC threshold (image pixels) for one crop: see ``__init__``."""
+        return max(self.threshold_px, self.threshold_output_px * crop.side / output_size)
 
     @classmethod
     def from_checkpoints(cls, paths: Sequence[str | Path], device: str = "cpu", **kwargs) -> Estimator:
@@ -149,7 +157,8 @@ class Estimator:
             t4 = time.perf_counter()
             crop_mask = mask_prob[b] >= 0.5
             pnp = solve_pose(crop_mask, front_xyz[b], back_xyz[b], crop_pixel_grid(crop, net.output_size), K,
-                             strategy=self.strategy, iterations=self.iterations, threshold_px=self.threshold_px,
+                             strategy=self.strategy, iterations=self.iterations,
+                             threshold_px=self.inlier_threshold(crop, net.output_size),
                              rng=self.seed)
             t5 = time.perf_counter()
             full_mask = crop_mask_to_image(crop_mask, crop, image.shape[:2]) if image_mask else None

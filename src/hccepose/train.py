@@ -1,7 +1,8 @@
 """Training one HccePose(BF) network for one object: the loop, AMP, DDP, validation, checkpoints, resume, logs.
 
-``train(cfg) -> TrainResult`` runs on a CPU or a GPU (AMP on CUDA) and, started under ``torchrun``, as one
-process of a DistributedDataParallel job (NCCL on GPUs, gloo on CPUs). ``cfg.batch_size`` is per process.
+``train(cfg) -> TrainResult`` runs on a CPU or a GPU (AMP: float16 on CUDA, bfloat16 on a CPU with AMX or
+AVX512-BF16) and, started under ``torchrun``, as one process of a DistributedDataParallel job (NCCL on GPUs,
+gloo on CPUs). ``cfg.batch_size`` is per process.
 
 - Data order: :class:`hccepose.data.StepSampler` (step k of rank r takes fixed stream positions), samples
   seeded by ``(seed, epoch, index)``; a resumed run therefore sees exactly the batches an uninterrupted run
@@ -131,7 +132,8 @@ def info_from_dict(d: dict[str, Any]) -> ModelInfo:
 def crop_settings(cfg: TrainConfig, net: NetworkConfig, train: bool) -> CropSettings:
     return CropSettings(input_size=net.input_size, output_size=net.output_size, scheme=net.scheme, levels=net.levels,
                         crop_scale=cfg.crop_scale, dzi=cfg.dzi and train, dzi_shift=cfg.dzi_shift,
-                        dzi_scale=tuple(cfg.dzi_scale), augment=cfg.augment and train, augment_p=cfg.augment_p)
+                        dzi_scale=tuple(cfg.dzi_scale), augment=cfg.augment and train, augment_p=cfg.augment_p,
+                        cache_images=cfg.cache_images and train)
 
 
 def load_object(dataset: BopDataset, obj_id: int) -> tuple[Mesh, ModelInfo]:
@@ -242,7 +244,8 @@ def _set_rng_state(state: dict[str, Any]) -> None:
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[nn.Module, dict[str, Any]]:
     """A checkpoint's network (eval mode, on ``device``) and its meta: ``obj_id``, ``info`` (ModelInfo),
     ``network`` (NetworkConfig), ``scheme``, ``levels``, ``input_size``, ``output_size``, ``crop_scale``,
-    ``config`` (TrainConfig), ``step``, ``best_score``, ``val`` (last validation metrics) and ``raw`` (the dict).
+    ``config`` (TrainConfig), ``step``, ``best_score``, ``val`` (last validation metrics), ``decode_levels``
+    (the code levels to decode, :func:`select_decode_levels`; None: all) and ``raw`` (the dict).
     Loaded with ``weights_only=True``: a checkpoint holds tensors and plain Python values only, no code."""
     path = Path(path)
     if not path.is_file():
@@ -263,6 +266,7 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tup
         "output_size": net_cfg.output_size, "crop_scale": float(raw["crop_scale"]),
         "config": TrainConfig.from_dict(raw["config"], source=f"checkpoint {path}"), "step": int(raw["step"]),
         "best_score": raw.get("best_score"), "val": raw.get("val"), "raw": raw,
+        "decode_levels": raw.get("decode_levels"),
     }
     return model, meta
 
@@ -359,12 +363,66 @@ def evaluate_crops(model: nn.Module, dataset: CropDataset, loss_fn: Hierarchical
     return metrics
 
 
+@torch.no_grad()
+def select_decode_levels(model: nn.Module, dataset: CropDataset, device: torch.device, batch_size: int = 16,
+                         max_instances: int = 64, threshold_percent: float = 5.0) -> tuple[int, list[float]]:
+    """How many code levels to decode: the count whose decoded front/back coordinates most often fall within
+    ``threshold_percent`` of the diameter of the rendered truth, on up to ``max_instances`` crops of
+    ``dataset`` (evenly spread, epoch 0; ties go to more levels).
+
+    A network trained to the end decodes best from all its levels; one stopped early (a CPU budget) still
+    outputs noise at its fine levels, which scatters the decoded points by up to the bin of the last good
+    level. Returns (levels, accuracy per level count 1..L); cce has one level: (1, [accuracy]).
+    """
+    was_training = model.training
+    model.eval()
+    s, info = dataset.settings, dataset.info
+    channels = codec.code_channels(s.scheme, s.levels)
+    counts = 1 if s.scheme == "cce" else s.levels
+    pick = np.unique(np.linspace(0, len(dataset) - 1, min(max_instances, len(dataset))).round().astype(int))
+    hits, total = np.zeros(counts), 0
+    for start in range(0, len(pick), batch_size):
+        batch = torch.utils.data.default_collate([dataset[int(i)] for i in pick[start:start + batch_size]])
+        _, front, back = split_output(model(batch["image"].to(device)).float(), channels)
+        codes = torch.sigmoid(torch.stack([front, back], 1)).permute(0, 1, 3, 4, 2).double().cpu().numpy()
+        sil = batch["label_mask"].numpy() > 0.5  # [B, h, w]
+        gt = codec.denormalise(torch.stack([batch["front_xyz"], batch["back_xyz"]], 1)
+                               .permute(0, 1, 3, 4, 2).double().numpy(), info)  # [B, 2, h, w, 3]
+        both = np.stack([sil, sil], 1)
+        total += int(both.sum())
+        for k in range(counts):
+            use = None if s.scheme == "cce" else k + 1
+            xyz = codec.denormalise(codec.decode(codes, s.scheme, s.levels, use_levels=use), info)
+            err = np.linalg.norm(xyz[both] - gt[both], axis=-1)
+            hits[k] += np.count_nonzero(err < threshold_percent / 100.0 * info.diameter)
+    model.train(was_training)
+    accuracy = (hits / max(total, 1)).tolist()
+    best = max(range(counts), key=lambda k: (accuracy[k], k))
+    return best + 1, accuracy
+
+
 # ------------------------------------------------------------------------------------------------- loop
 
 
+def cpu_has_fast_bf16() -> bool:
+    """Whether this CPU multiplies bfloat16 natively (AMX tiles or AVX512-BF16), so that bfloat16 autocast
+    speeds training up (1.85x for the lite preset on a 2-core AMX machine); elsewhere it would slow it down."""
+    probes = [getattr(torch.cpu, name, None) for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported")]
+    try:
+        return any(bool(probe()) for probe in probes if probe is not None)
+    except (RuntimeError, AttributeError):  # private torch probes: absent or failing means no
+        return False
+
+
+def amp_enabled(cfg: TrainConfig, device: torch.device) -> bool:
+    """Mixed precision for this run: ``cfg.amp`` on CUDA (float16), or on a CPU with fast bfloat16."""
+    return cfg.amp and (device.type == "cuda" or (device.type == "cpu" and cpu_has_fast_bf16()))
+
+
 def _autocast(device: torch.device, amp: bool):
-    if amp and device.type == "cuda":
-        return torch.autocast("cuda", dtype=torch.float16)
+    """float16 autocast on CUDA, bfloat16 on a CPU (the loss is computed in float32 outside)."""
+    if amp and device.type in ("cuda", "cpu"):
+        return torch.autocast(device.type, dtype=torch.float16 if device.type == "cuda" else torch.bfloat16)
     return contextlib.nullcontext()
 
 
@@ -410,6 +468,32 @@ def _projected_total(step: int, steps_done: int, elapsed_s: float, cfg: TrainCon
     return int(min(cfg.iterations, step + remaining_s * steps_done / elapsed_s))
 
 
+def lr_factor(cfg: TrainConfig, step: int, progress: float) -> float:
+    """The learning-rate multiplier at ``step`` (0-based) with the run ``progress`` in [0, 1] done.
+
+    Linear warm-up over ``warmup_steps``, times 1 (``constant``) or a cosine from 1 down to ``lr_final_factor``
+    (``cosine``). ``progress`` is ``step / iterations`` or, for a time-budgeted run, the larger of that and the
+    fraction of the budget spent, so the decay ends when the run does.
+    """
+    warm = min(1.0, (step + 1) / cfg.warmup_steps) if cfg.warmup_steps > 0 else 1.0
+    if cfg.lr_schedule == "constant":
+        return warm
+    p = min(max(progress, 0.0), 1.0)
+    return warm * (cfg.lr_final_factor + (1.0 - cfg.lr_final_factor) * 0.5 * (1.0 + math.cos(math.pi * p)))
+
+
+def _progress(step: int, elapsed_s: float, cfg: TrainConfig, ctx: _Dist, device: torch.device) -> float:
+    """Fraction of the run done (steps, or the time budget when that is further on); the same on every rank."""
+    p = step / cfg.iterations
+    if cfg.minutes is not None:
+        p = max(p, elapsed_s / (cfg.minutes * 60.0))
+        if ctx.enabled:  # every rank must step with the same learning rate
+            t = torch.tensor([p], dtype=torch.float64, device=device)
+            dist.all_reduce(t, op=dist.ReduceOp.MAX)
+            p = float(t.item())
+    return p
+
+
 def _batch_to(batch: dict, device: torch.device) -> dict:
     return {k: (v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
 
@@ -449,8 +533,8 @@ def _train(cfg: TrainConfig, ctx: _Dist, resume: bool, nan_steps: set[int], t_st
                                code_mask=cfg.code_mask)
     loss_fn.to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    use_amp = cfg.amp and device.type == "cuda"
-    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    use_amp = amp_enabled(cfg, device)
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp and device.type == "cuda")  # bfloat16 needs no scaling
 
     step, best_score, best_key, nan_streak = 0, None, None, 0
     if resume and last_path.is_file():
@@ -493,7 +577,7 @@ def _train(cfg: TrainConfig, ctx: _Dist, resume: bool, nan_steps: set[int], t_st
 
         save_config(cfg, run_dir / "config.yaml")
 
-    def checkpoint(path: Path, val: dict | None = None, gather: bool = True) -> Path:
+    def checkpoint(path: Path, val: dict | None = None, gather: bool = True, decode_levels: int | None = None) -> Path:
         """Write a checkpoint (main rank). ``gather`` (collective: every rank must call) stores every rank's RNG."""
         rng_states = [_rng_state()]
         if ctx.enabled and gather:  # every rank's RNG, so that a resumed DDP run continues each rank's stream
@@ -507,7 +591,7 @@ def _train(cfg: TrainConfig, ctx: _Dist, resume: bool, nan_steps: set[int], t_st
             "model": core.state_dict(), "optimizer": optimizer.state_dict(), "scaler": scaler.state_dict(),
             "loss": loss_fn.state_dict(), "rng": rng_states, "best_score": best_score, "best_key": best_key,
             "nan_streak": nan_streak,
-            "val": val, "world_size": ctx.world,
+            "val": val, "world_size": ctx.world, "decode_levels": decode_levels,
         }
         if ctx.main:
             atomic_save(state, path)
@@ -537,6 +621,10 @@ def _train(cfg: TrainConfig, ctx: _Dist, resume: bool, nan_steps: set[int], t_st
                 if not _all_true(not over, ctx, device):
                     status = "time_budget"
                     break
+            if cfg.lr_schedule != "constant" or cfg.warmup_steps > 0:
+                factor = lr_factor(cfg, step, _progress(step, time.monotonic() - t_start, cfg, ctx, device))
+                for group in optimizer.param_groups:
+                    group["lr"] = cfg.lr * factor
             batch = _batch_to(next(it), device)
             # BatchNorm running stats and the loss histogram change in forward: keep them to undo a skipped step
             saved = [b.detach().clone() for b in state_buffers]
@@ -597,7 +685,8 @@ def _train(cfg: TrainConfig, ctx: _Dist, resume: bool, nan_steps: set[int], t_st
                     key = [float(last_val["score"]), float(last_val["coord_5"]), -float(last_val.get("loss", 0.0))]
                     if best_key is None or key > best_key:  # ties on the score go to coordinates, then loss
                         best_key, best_score = key, key[0]
-                        checkpoint(best_path, last_val, gather=False)
+                        levels, _ = select_decode_levels(core, val_ds, device, cfg.batch_size)
+                        checkpoint(best_path, last_val, gather=False, decode_levels=levels)
                 if ctx.enabled:
                     dist.barrier()
             if step % cfg.checkpoint_interval == 0 and step < cfg.iterations:
@@ -605,7 +694,13 @@ def _train(cfg: TrainConfig, ctx: _Dist, resume: bool, nan_steps: set[int], t_st
     finally:
         if bar is not None:
             bar.close()
-    checkpoint(last_path, last_val)
+    decode_levels = None
+    if ctx.main:  # on held-out crops when there are some, else on training crops without DZI / augmentation
+        chooser = val_ds or CropDataset(train_ds.instances, mesh, info, crop_settings(cfg, net_cfg, False), cfg.seed)
+        decode_levels, accuracy = select_decode_levels(core, chooser, device, cfg.batch_size)
+        logger.write({"kind": "decode_levels", "step": step, "decode_levels": decode_levels,
+                      "coord_5_by_levels": accuracy})
+    checkpoint(last_path, last_val, decode_levels=decode_levels)
     logger.close()
     del it
     if ctx.main:

@@ -20,7 +20,8 @@ _FLAGS = {"dataset": "dataset", "obj_id": "obj_id", "split": "split", "preset": 
           "val_scenes": "val_scenes", "scenes": "scenes", "val_interval": "val_interval", "workers": "workers",
           "seed": "seed", "minutes": "minutes", "lr": "lr", "input_size": "input_size", "levels": "levels",
           "scheme": "scheme", "pretrained": None, "amp": "amp", "sync_bn": "sync_bn",
-          "checkpoint_interval": "checkpoint_interval"}
+          "checkpoint_interval": "checkpoint_interval", "lr_schedule": "lr_schedule", "warmup_steps": "warmup_steps",
+          "cache_images": "cache_images"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -29,11 +30,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--obj-id", dest="obj_id", type=int, help="object to train on")
     a("--split", help="training split (default train_pbr)")
     a("--scenes", type=int, nargs="+", help="training scene ids (default: all but --val-scenes)")
-    a("--preset", choices=("resnet34", "effnet-b4", "small"), help="network preset (default resnet34)")
+    a("--preset", choices=("resnet34", "effnet-b4", "small", "lite"),
+      help="network preset (default resnet34; small and lite are for CPUs)")
     a("--config", help="YAML/TOML/JSON file of TrainConfig fields (flags override it)")
     a("--iterations", type=int, help="training iterations (steps)")
     a("--batch-size", dest="batch_size", type=int, help="batch size per process (default 24)")
     a("--lr", type=float, help="Adam learning rate (default 2e-4, constant)")
+    a("--lr-schedule", dest="lr_schedule", choices=("constant", "cosine"),
+      help="constant, or cosine decay over the run (--iterations or --minutes, whichever ends it) [constant]")
+    a("--warmup-steps", dest="warmup_steps", type=int, help="linear learning-rate warm-up steps [0]")
+    a("--cache-images", dest="cache_images", action=argparse.BooleanOptionalAction, default=None,
+      help="keep decoded images in memory in each loader worker (about 1 MB per 640x480 image)")
     a("--input-size", dest="input_size", type=int, help="crop size fed to the network (output = half)")
     a("--levels", type=int, help="code levels per coordinate (default 8)")
     a("--scheme", choices=("hcce", "hbce", "cce"), help="coordinate code (default hcce)")
@@ -50,7 +57,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--seed", type=int, help="random seed (default 0)")
     a("--minutes", type=float, help="time budget: stop (and checkpoint) after M minutes")
     a("--checkpoint-interval", dest="checkpoint_interval", type=int, help="write last.pt every N iterations")
-    a("--amp", action=argparse.BooleanOptionalAction, default=None, help="mixed precision on CUDA (default on)")
+    a("--amp", action=argparse.BooleanOptionalAction, default=None,
+      help="mixed precision: float16 on CUDA, bfloat16 on CPUs with AMX or AVX512-BF16 (default on)")
     a("--sync-bn", dest="sync_bn", action=argparse.BooleanOptionalAction, default=None,
       help="SyncBatchNorm under DDP")
     a("--no-progress", dest="no_progress", action="store_true", help="no progress bar")

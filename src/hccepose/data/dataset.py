@@ -15,6 +15,9 @@ Sample (a dict of tensors; ``S`` = input size, ``h = w`` = output size, ``C`` = 
 - ``meta``: ``scene_id``, ``im_id``, ``gt_id``, ``obj_id`` (int64), ``index``, ``epoch``, ``K`` [3, 3],
   ``crop`` [3] = (cx, cy, side), ``R`` [3, 3], ``t`` [3] (float64; the GT pose, not the label pose).
 
+With ``cache_images`` every worker process keeps the decoded images (and bit-packed masks) it has read, so
+an epoch's later passes skip the decoding: about 1 MB per 640 x 480 image per worker.
+
 Targets are rendered by :func:`hccepose.render.render_labels` at the same :class:`CropBox` as the RGB crop, at
 output resolution, under the symmetry-canonical pose. An unreadable image or mask is a logged skip: the
 sample is replaced by the next instance (deterministically), up to ``max_retries`` times.
@@ -59,6 +62,7 @@ class CropSettings:
     dzi_scale: tuple[float, float] = TrainConfig.dzi_scale
     augment: bool = TrainConfig.augment
     augment_p: float = TrainConfig.augment_p
+    cache_images: bool = TrainConfig.cache_images
 
 
 class CropDataset(Dataset):
@@ -77,6 +81,8 @@ class CropDataset(Dataset):
         codec.code_channels(self.settings.scheme, self.settings.levels)  # validates scheme / levels
         self._chain = build_augmentation(self.settings.augment_p) if self.settings.augment else None
         self.skipped = 0
+        self._rgb_cache: dict[str, np.ndarray] = {}
+        self._mask_cache: dict[str, tuple[np.ndarray, tuple[int, int]]] = {}
 
     def __len__(self) -> int:
         return len(self.instances)
@@ -96,6 +102,21 @@ class CropDataset(Dataset):
         raise RuntimeError(f"CropDataset: {self.max_retries + 1} consecutive unreadable instances from index "
                            f"{index}; see the warnings above")
 
+    def _read(self, inst: TrainInstance) -> tuple[np.ndarray, np.ndarray]:
+        """The instance's RGB image and visible mask, from the per-process cache when ``cache_images`` is on
+        (images decoded once; masks kept bit-packed, 1/8 of a bool image)."""
+        if not self.settings.cache_images:
+            return read_rgb(inst.rgb_path), read_mask(inst.mask_visib_path)
+        rgb = self._rgb_cache.get(inst.rgb_path)
+        if rgb is None:
+            rgb = self._rgb_cache[inst.rgb_path] = read_rgb(inst.rgb_path)
+        packed = self._mask_cache.get(inst.mask_visib_path)
+        if packed is None:
+            mask = read_mask(inst.mask_visib_path)
+            packed = self._mask_cache[inst.mask_visib_path] = (np.packbits(mask, axis=None), mask.shape)
+        bits, shape = packed
+        return rgb, np.unpackbits(bits, count=shape[0] * shape[1]).reshape(shape).astype(bool)
+
     def rng(self, index: int, epoch: int = 0) -> np.random.Generator:
         """The generator of sample (epoch, index)."""
         return np.random.default_rng([self.seed, int(epoch), int(index)])
@@ -111,8 +132,7 @@ class CropDataset(Dataset):
         s = self.settings
         inst = self.instances[index]
         crop, rng = self.crop_box(index, epoch)
-        rgb = read_rgb(inst.rgb_path)
-        mask_visib = read_mask(inst.mask_visib_path)
+        rgb, mask_visib = self._read(inst)
         if mask_visib.shape != rgb.shape[:2]:
             raise BopFormatError(f"{inst.mask_visib_path}: mask shape {mask_visib.shape} differs from the image's "
                                  f"{rgb.shape[:2]}")

@@ -33,7 +33,7 @@ from hccepose import codec
 
 log = logging.getLogger(__name__)
 
-BACKBONES = ("resnet34", "effnet-b4", "resnet18")
+BACKBONES = ("resnet34", "effnet-b4", "resnet18", "lite")
 
 #: ImageNet channel statistics (RGB order) of torchvision's pretrained weights, for images scaled to [0, 1].
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -56,9 +56,11 @@ class NetworkConfig:
     decoder_channels: int = 128
     output_stride: int = 8
     aspp_dilations: tuple[int, ...] = (6, 12, 18)
+    widths: tuple[int, ...] = (32, 64, 128, 128)  # "lite" trunk only: channels at 1/2, 1/4, 1/8, 1/16
 
     def __post_init__(self) -> None:
         self.aspp_dilations = tuple(int(d) for d in self.aspp_dilations)
+        self.widths = tuple(int(w) for w in self.widths)
         self.validate()
 
     def validate(self) -> None:
@@ -74,6 +76,8 @@ class NetworkConfig:
         if self.input_size % self.output_stride != 0:
             raise ValueError(f"NetworkConfig.input_size must be a multiple of output_stride={self.output_stride}, "
                              f"got {self.input_size}")
+        if len(self.widths) != 4 or any(w < 1 for w in self.widths):
+            raise ValueError(f"NetworkConfig.widths must be 4 positive channel counts, got {self.widths!r}")
         if not self.aspp_dilations or any(d < 1 for d in self.aspp_dilations):
             raise ValueError(f"NetworkConfig.aspp_dilations must be positive integers, got {self.aspp_dilations!r}")
         if self.output_size * 2 != self.input_size:
@@ -102,6 +106,9 @@ PRESETS: dict[str, NetworkConfig] = {
     # CPU preset: output stride 16 (8x8 features at 128 input) with ASPP dilations scaled to that map.
     "small": NetworkConfig(backbone="resnet18", input_size=128, output_size=64, aspp_channels=64,
                            decoder_channels=32, output_stride=16, aspp_dilations=(2, 4, 6)),
+    # laptop-CPU preset (the demo's): a narrow ResNet trunk at 64 -> 32, output stride 8.
+    "lite": NetworkConfig(backbone="lite", input_size=64, output_size=32, aspp_channels=64, decoder_channels=32,
+                          output_stride=8, aspp_dilations=(2, 4, 6)),
 }
 
 
@@ -186,6 +193,42 @@ class ResNetTrunk(nn.Module):
         return s2, s4, s8
 
 
+class LiteTrunk(nn.Module):
+    """A narrow ResNet for CPU training from random weights: a 3x3 stride-2 stem and one torchvision BasicBlock
+    at 1/2, then two BasicBlocks per stage at 1/4, 1/8 and 1/16 with ``widths`` channels; at output stride 8
+    the 1/16 stage is made stride 1 and dilated 2 (as ResNetTrunk's layer4)."""
+
+    def __init__(self, widths: tuple[int, ...] = (32, 64, 128, 128), output_stride: int = 8) -> None:
+        super().__init__()
+        from torchvision.models.resnet import BasicBlock
+
+        def stage(cin: int, cout: int, stride: int, blocks: int) -> nn.Sequential:
+            down = None
+            if stride != 1 or cin != cout:
+                down = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+            return nn.Sequential(BasicBlock(cin, cout, stride, down),
+                                 *[BasicBlock(cout, cout) for _ in range(blocks - 1)])
+
+        w = widths
+        self.stem = _conv_bn_relu(3, w[0], 3)
+        self.stem[0].stride = (2, 2)
+        self.layer1 = stage(w[0], w[0], 1, 1)
+        self.layer2 = stage(w[0], w[1], 2, 2)
+        self.layer3 = stage(w[1], w[2], 2, 2)
+        self.layer4 = stage(w[2], w[3], 2, 2)
+        if output_stride == 32:
+            raise ValueError("NetworkConfig.output_stride: the lite trunk reaches 1/16 at most, use 8 or 16")
+        _dilate_stages([[self.layer4]], output_stride * 2)  # OS 8: layer4 dilated; OS 16: unchanged
+        self.skip_channels = (w[0], w[1])
+        self.out_channels = w[3]
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """-> (features at 1/2, at 1/4, at 1/output_stride)."""
+        s2 = self.layer1(self.stem(x))
+        s4 = self.layer2(s2)
+        return s2, s4, self.layer4(self.layer3(s4))
+
+
 class EfficientNetTrunk(nn.Module):
     """torchvision EfficientNet-B4 ``features``; at output stride 8 stages 4 and 6 (the last stride-2 ones)
     are made stride 1, dilated 2 and 4 from there on. ``features.*`` keys match torchvision's state_dict."""
@@ -247,9 +290,11 @@ class CodeNetwork(nn.Module):
         super().__init__()
         cfg.validate()
         self.cfg = cfg
-        self.trunk: ResNetTrunk | EfficientNetTrunk
+        self.trunk: ResNetTrunk | EfficientNetTrunk | LiteTrunk
         if cfg.backbone == "effnet-b4":
             self.trunk = EfficientNetTrunk(cfg.output_stride)
+        elif cfg.backbone == "lite":
+            self.trunk = LiteTrunk(cfg.widths, cfg.output_stride)
         else:
             self.trunk = ResNetTrunk(18 if cfg.backbone == "resnet18" else 34, cfg.output_stride)
         a, d = cfg.aspp_channels, cfg.decoder_channels
