@@ -406,7 +406,8 @@ def select_decode_levels(model: nn.Module, dataset: CropDataset, device: torch.d
 
 def cpu_has_fast_bf16() -> bool:
     """Whether this CPU multiplies bfloat16 natively (AMX tiles or AVX512-BF16), so that bfloat16 autocast
-    speeds training up (1.85x for the lite preset on a 2-core AMX machine); elsewhere it would slow it down."""
+    speeds training up (1.85x for the lite preset on a 2-core AMX machine); other CPUs have no bfloat16 matrix
+    units, and their runs stay in float32."""
     probes = [getattr(torch.cpu, name, None) for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported")]
     try:
         return any(bool(probe()) for probe in probes if probe is not None)
@@ -473,7 +474,8 @@ def lr_factor(cfg: TrainConfig, step: int, progress: float) -> float:
 
     Linear warm-up over ``warmup_steps``, times 1 (``constant``) or a cosine from 1 down to ``lr_final_factor``
     (``cosine``). ``progress`` is ``step / iterations`` or, for a time-budgeted run, the larger of that and the
-    fraction of the budget spent, so the decay ends when the run does.
+    fraction of the budget this process has spent, so the decay ends when the run does (a resumed time-budgeted
+    run starts its budget, and so its cosine, anew).
     """
     warm = min(1.0, (step + 1) / cfg.warmup_steps) if cfg.warmup_steps > 0 else 1.0
     if cfg.lr_schedule == "constant":
