@@ -7,8 +7,11 @@
 - ``loader``: samples/s of the real data pipeline alone (JPEG read, DZI crop, augmentation, label rendering,
   codes) on a tiny synthetic dataset at 640x480, with 0 and 2 workers, at the default crop sizes (256 -> 128).
 - ``loader_over_train``: loader samples/s (2 workers) / resnet34 training samples/s; > 1 means the loader keeps up.
+- ``cpu_bf16``: on a CPU with native bfloat16 (``hccepose.train.cpu_has_fast_bf16``), the same network steps
+  under bfloat16 autocast (what ``amp`` does in training there) and ``speedup`` over float32 in the same run.
 
-Usage: ``python benchmarks/train_speed.py [--batch-size 8] [--iterations 3] [--device cpu]``.
+Usage: ``python benchmarks/train_speed.py [--batch-size 8] [--iterations 3] [--device cpu]
+[--presets lite small]`` (resnet34 is always measured: the loader ratio needs it).
 """
 
 from __future__ import annotations
@@ -29,10 +32,11 @@ def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
 
 
-def bench_network(preset: str, batch_size: int, iterations: int, device_name: str) -> dict:
+def bench_network(preset: str, batch_size: int, iterations: int, device_name: str, cpu_amp: bool = False) -> dict:
     import torch
 
     from hccepose.model import PRESETS, HierarchicalLoss, build_network
+    from hccepose.train import autocast_context
 
     device = torch.device(device_name)
     cfg = PRESETS[preset]
@@ -45,13 +49,13 @@ def bench_network(preset: str, batch_size: int, iterations: int, device_name: st
     x = torch.randn(batch_size, 3, s, s, device=device)
     mask = (torch.rand(batch_size, o, o, device=device) > 0.5).float()
     codes = torch.rand(batch_size, c, o, o, device=device)
-    use_amp = device.type == "cuda"
-    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    use_amp = device.type == "cuda" or cpu_amp
+    scaler = torch.amp.GradScaler("cuda", enabled=device.type == "cuda")
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
 
     def step() -> None:
-        with torch.autocast("cuda", dtype=torch.float16, enabled=use_amp):
+        with autocast_context(device, use_amp):
             out = net(x)
         loss, _ = loss_fn(out.float(), mask, codes, codes)
         opt.zero_grad(set_to_none=True)
@@ -109,19 +113,33 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=3)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--loader-batches", type=int, default=8)
+    ap.add_argument("--presets", nargs="+", choices=PRESET_NAMES, default=list(PRESET_NAMES))
     ap.add_argument("--one", help=argparse.SUPPRESS)  # internal: one preset in this process
+    ap.add_argument("--cpu-amp", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
-        print(json.dumps(bench_network(args.one, args.batch_size, args.iterations, args.device)))
+        print(json.dumps(bench_network(args.one, args.batch_size, args.iterations, args.device, args.cpu_amp)))
         return
     import torch
 
-    result: dict = {"device": args.device, "torch_threads": torch.get_num_threads(), "networks": {}}
-    for preset in PRESET_NAMES:
+    from hccepose.train import cpu_has_fast_bf16
+
+    def run_one(preset: str, cpu_amp: bool = False) -> dict:
         cmd = [sys.executable, __file__, "--one", preset, "--batch-size", str(args.batch_size),
-               "--iterations", str(args.iterations), "--device", args.device]
+               "--iterations", str(args.iterations), "--device", args.device] + (["--cpu-amp"] if cpu_amp else [])
         out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-        result["networks"][preset] = json.loads(out.strip().splitlines()[-1])
+        return json.loads(out.strip().splitlines()[-1])
+
+    result: dict = {"device": args.device, "torch_threads": torch.get_num_threads(), "networks": {}}
+    presets = list(dict.fromkeys(["resnet34", *args.presets]))
+    for preset in presets:
+        result["networks"][preset] = run_one(preset)
+    if args.device == "cpu" and cpu_has_fast_bf16():
+        result["cpu_bf16"] = {}
+        for preset in presets:
+            bf16 = run_one(preset, cpu_amp=True)
+            bf16["speedup"] = round(bf16["samples_per_s"] / result["networks"][preset]["samples_per_s"], 2)
+            result["cpu_bf16"][preset] = bf16
     from hccepose.data.tiny import tiny_dataset
 
     with tempfile.TemporaryDirectory() as tmp:

@@ -311,7 +311,7 @@ def evaluate_crops(model: nn.Module, dataset: CropDataset, loss_fn: Hierarchical
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     for batch in loader:
         image = batch["image"].to(device)
-        with _autocast(device, amp):
+        with autocast_context(device, amp):
             out = model(image)
         out = out.float()
         gt_mask = batch["mask"].to(device)
@@ -406,8 +406,8 @@ def select_decode_levels(model: nn.Module, dataset: CropDataset, device: torch.d
 
 def cpu_has_fast_bf16() -> bool:
     """Whether this CPU multiplies bfloat16 natively (AMX tiles or AVX512-BF16), so that bfloat16 autocast
-    speeds training up (1.85x for the lite preset on a 2-core AMX machine); other CPUs have no bfloat16 matrix
-    units, and their runs stay in float32."""
+    speeds training up (``benchmarks/train_speed.py`` on a 2-core AMX machine: 1.3x lite, 1.6x small, 2.9x
+    resnet34); other CPUs have no bfloat16 matrix units, and their runs stay in float32."""
     probes = [getattr(torch.cpu, name, None) for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported")]
     try:
         return any(bool(probe()) for probe in probes if probe is not None)
@@ -420,7 +420,7 @@ def amp_enabled(cfg: TrainConfig, device: torch.device) -> bool:
     return cfg.amp and (device.type == "cuda" or (device.type == "cpu" and cpu_has_fast_bf16()))
 
 
-def _autocast(device: torch.device, amp: bool):
+def autocast_context(device: torch.device, amp: bool):
     """float16 autocast on CUDA, bfloat16 on a CPU (the loss is computed in float32 outside)."""
     if amp and device.type in ("cuda", "cpu"):
         return torch.autocast(device.type, dtype=torch.float16 if device.type == "cuda" else torch.bfloat16)
@@ -630,7 +630,7 @@ def _train(cfg: TrainConfig, ctx: _Dist, resume: bool, nan_steps: set[int], t_st
             batch = _batch_to(next(it), device)
             # BatchNorm running stats and the loss histogram change in forward: keep them to undo a skipped step
             saved = [b.detach().clone() for b in state_buffers]
-            with _autocast(device, use_amp):
+            with autocast_context(device, use_amp):
                 out = ddp(batch["image"])
             loss, stats = loss_fn(out.float(), batch["mask"], batch["front_codes"], batch["back_codes"])
             if step in nan_steps:
