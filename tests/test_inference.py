@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from stand_in import FixedLogits
 
 from hccepose import codec
 from hccepose.detect import BoxDetection
@@ -17,17 +18,6 @@ from hccepose.render import render_labels
 K = np.array([[500.0, 0.0, 161.3], [0.0, 505.0, 119.7], [0.0, 0.0, 1.0]])
 R_GT = rotation_about_axis([0.3, -1.0, 0.4], 2.1)
 T_GT = np.array([18.0, -9.0, 420.0])
-
-
-class ExactCodes(torch.nn.Module):
-    """Returns fixed logits: the GT codes (and mask) of one crop, whatever the input image."""
-
-    def __init__(self, logits: torch.Tensor):
-        super().__init__()
-        self.register_buffer("logits", logits)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.logits.expand(x.shape[0], -1, -1, -1)
 
 
 def _logit(p: np.ndarray) -> np.ndarray:
@@ -43,7 +33,7 @@ def _exact_network(mesh, info, box, out_size=64, levels=8):
     mask_logit = np.where(labels.mask, 12.0, -12.0)[..., None]
     logits = np.concatenate([mask_logit, _logit(front), _logit(back)], axis=-1)
     tensor = torch.from_numpy(np.moveaxis(logits, -1, 0)[None].astype(np.float32))
-    return ObjectNetwork(obj_id=1, model=ExactCodes(tensor), info=info, scheme="hcce", levels=levels,
+    return ObjectNetwork(obj_id=1, model=FixedLogits(tensor), info=info, scheme="hcce", levels=levels,
                          input_size=2 * out_size, output_size=out_size), labels
 
 

@@ -10,6 +10,7 @@ import socket
 import numpy as np
 import pytest
 import torch
+from stand_in import FixedLogits
 
 from hccepose.bop import BopDataset
 from hccepose.config import TrainConfig
@@ -210,15 +211,6 @@ def test_cosine_run_logs_the_decaying_rate(root, tmp_path):
     assert lrs[-1] == pytest.approx(1e-3 * 0.5 * (1 + np.cos(np.pi * 5 / 6)))  # the rate of step 5 (0-based)
 
 
-class _FixedLogits(torch.nn.Module):
-    def __init__(self, logits: torch.Tensor):
-        super().__init__()
-        self.register_buffer("logits", logits)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.logits.expand(x.shape[0], -1, -1, -1)
-
-
 def test_decode_levels_stop_where_the_codes_turn_to_noise(root):
     """A stand-in network with the sample's exact codes at levels 1-3 and noise at 4-8: decode 3 levels."""
     from hccepose.train import select_decode_levels
@@ -233,7 +225,7 @@ def test_decode_levels_stop_where_the_codes_turn_to_noise(root):
     codes[:, :, 3:] = torch.rand(codes[:, :, 3:].shape, generator=torch.Generator().manual_seed(0))
     p = codes.view(48, 16, 16).clamp(1e-6, 1 - 1e-6)
     logits = torch.cat([(sample["label_mask"] * 24 - 12)[None], torch.log(p / (1 - p))])[None]
-    levels, accuracy = select_decode_levels(_FixedLogits(logits), train_ds, torch.device("cpu"))
+    levels, accuracy = select_decode_levels(FixedLogits(logits), train_ds, torch.device("cpu"))
     assert levels == 3 and len(accuracy) == 8
     assert accuracy[0] == accuracy[1] == accuracy[2] == 1.0  # exact up to level 3 (sub-bin decoding)
     assert max(accuracy[3:]) < 0.9
