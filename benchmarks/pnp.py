@@ -29,6 +29,12 @@ Measured 2026-12-13 (``python benchmarks/pnp.py``, 4 objects x 100 poses, median
 machine shared with other jobs, load ~3): ADD(-S) recall f 0.912, b 0.927, bf 0.932, bfu 0.950, OpenCV EPnP
 (front) 0.922; median ms f 4.0, b 3.5, bf 4.4, bfu 6.6, OpenCV 21.5. With ``--seed 1``: f 0.920, b 0.925,
 bf 0.945, bfu 0.968, OpenCV 0.927 (bfu 9.1 ms vs OpenCV 27.1 ms under heavier load).
+
+Measured 2026-12-14 with the object-space refinement (the default since then; ``bfu_image_error`` is the full
+method refined on the reprojection error, as before), idle machine: recall f 0.922, b 0.927, bf 0.932,
+bfu 0.960, bfu_image_error 0.950, OpenCV 0.922; median signed depth error bfu +1.7 mm, bfu_image_error
++2.4 mm, OpenCV +3.4 mm; median ms bfu 5.1, bfu_image_error 4.8, OpenCV 16.5. ``--seed 1``: bfu 0.970,
+bfu_image_error 0.968, depth error +0.8 / +1.7 mm.
 """
 
 from __future__ import annotations
@@ -130,9 +136,9 @@ def baseline(mask, front, uv, K):
 
 
 def pose_errors(R, t, R_gt, t_gt, pts, diameter, symmetric, sym):
-    """(correct under ADD/ADD-S < 0.1 d, rotation error deg, translation error mm)."""
+    """(correct under ADD/ADD-S < 0.1 d, rotation error deg, translation error mm, depth error z - z_gt mm)."""
     if R is None:
-        return False, np.inf, np.inf
+        return False, np.inf, np.inf, np.nan
     est = pts @ R.T + t
     gt = pts @ R_gt.T + t_gt
     if symmetric:
@@ -144,15 +150,16 @@ def pose_errors(R, t, R_gt, t_gt, pts, diameter, symmetric, sym):
     cos = (np.einsum("ij,nij->n", R, Rs) - 1.0) / 2.0
     best = int(np.argmax(cos))
     rot = float(np.degrees(np.arccos(np.clip(cos[best], -1.0, 1.0))))
-    return bool(err < 0.1 * diameter), rot, float(np.linalg.norm(t - ts[best]))
+    return bool(err < 0.1 * diameter), rot, float(np.linalg.norm(t - ts[best])), float(t[2] - t_gt[2])
 
 
-def summarise(rows: list[tuple[bool, float, float, float]]) -> dict:
-    ok, rot, tr, ms = (np.array(c, dtype=np.float64) for c in zip(*rows))
+def summarise(rows: list[tuple[bool, float, float, float, float]]) -> dict:
+    ok, rot, tr, dz, ms = (np.array(c, dtype=np.float64) for c in zip(*rows))
     return {
         "add_s_recall_0.1d": float(ok.mean()),
         "median_rot_err_deg": float(np.median(rot)),
         "median_trans_err_mm": float(np.median(tr)),
+        "median_depth_err_mm": float(np.nanmedian(dz)),  # signed: > 0 is too far
         "median_ms": float(np.median(ms)),
         "p90_ms": float(np.percentile(ms, 90)),
     }
@@ -169,7 +176,8 @@ def main(argv=None) -> int:
     cv2.setNumThreads(1)
     n_poses = args.poses or (12 if args.quick else 100)
     names = sorted(BUILTIN_OBJECTS)
-    methods = [*STRATEGIES, "opencv_epnp_front"]
+    # bfu_image_error: the full method refined on the reprojection error instead of the object-space error
+    methods = [*STRATEGIES, "bfu_image_error", "opencv_epnp_front"]
     rows: dict[str, list] = {m: [] for m in methods}
     per_obj: dict[str, dict[str, list]] = {m: {} for m in methods}
     pixels = []
@@ -198,12 +206,14 @@ def main(argv=None) -> int:
                 if m == "opencv_epnp_front":
                     est = baseline(pm, pf, uv, K_IMAGE)
                 else:
-                    res = solve_pose(pm, pf, pb, uv, K_IMAGE, m, ITERATIONS, THRESHOLD_PX, rng=seed)
+                    strategy, error = ("bfu", "image") if m == "bfu_image_error" else (m, "object")
+                    res = solve_pose(pm, pf, pb, uv, K_IMAGE, strategy, ITERATIONS, THRESHOLD_PX, rng=seed,
+                                     refine_error=error)
                     est = (res.R, res.t) if res.success else None
                 ms = (time.perf_counter() - t0) * 1e3
                 R_e, t_e = est or (None, None)
-                ok, rot, tr = pose_errors(R_e, t_e, R_gt, t_gt, pts, info.diameter, info.is_symmetric, sym)
-                rows[m].append((ok, rot, tr, ms))
+                ok, rot, tr, dz = pose_errors(R_e, t_e, R_gt, t_gt, pts, info.diameter, info.is_symmetric, sym)
+                rows[m].append((ok, rot, tr, dz, ms))
                 per_obj[m].setdefault(name, []).append(ok)
     out = {}
     for m in methods:

@@ -18,6 +18,7 @@ from hccepose.pnp import (
     _solve_minimal,
     dense_correspondences,
     mean_nn_distance,
+    refine_pose,
     sample_hypotheses,
     solve_pose,
 )
@@ -89,6 +90,35 @@ def test_exact_correspondences_recover_pose(maps, strategy):
     assert er < 1e-6 and et < 1e-6
     assert res.confidence == pytest.approx(1.0)
     assert res.inliers == res.n_scored == (1 if strategy in "fb" else 2) * mask.sum()
+
+
+@pytest.mark.parametrize("error", ["object", "image"])
+def test_refinement_converges_to_the_exact_pose(maps, error):
+    mask, front, back, grid = maps
+    start_R, start_t = rot([0.3, 1.0, -0.2], 4.0) @ R0, T0 + np.array([5.0, -3.0, 25.0])
+    R, t = refine_pose(start_R, start_t, K, front[mask], grid[mask], iterations=30, error=error)
+    assert np.abs(R - R0).max() < 1e-7 and np.linalg.norm(t - T0) < 1e-5
+
+
+def test_object_space_refinement_is_unbiased_under_3d_noise(maps):
+    """Noise in the 3D points (the network's error) makes the reprojection fit an errors-in-variables
+    regression: its scale f / z shrinks by var(X) / (var(X) + sigma^2), so the object lands too far. The
+    distance-to-ray error is unbiased."""
+    mask, front, _, grid = maps
+    X, uv = front[mask], grid[mask]
+    sigma = 4.0
+    lateral = (X @ R0.T)[:, :2]
+    var_x = lateral.var(axis=0).mean()
+    predicted_dz = T0[2] * sigma**2 / var_x  # z / shrink - z; about 16 mm here
+    rng = np.random.default_rng(0)
+    dz = {"image": [], "object": []}
+    for _ in range(6):
+        noisy = X + rng.normal(0.0, sigma, X.shape)
+        for error in dz:
+            dz[error].append(refine_pose(R0, T0, K, noisy, uv, iterations=20, error=error)[1][2] - T0[2])
+    assert predicted_dz > 10.0
+    assert 0.7 * predicted_dz < np.mean(dz["image"]) < 2.0 * predicted_dz
+    assert abs(np.mean(dz["object"])) < 0.15 * predicted_dz
 
 
 @pytest.mark.parametrize(
@@ -267,13 +297,14 @@ def test_benchmark_scores_symmetric_objects_with_add_s():
     R_e = R_gt @ rot([0, 0, 1], 40)  # a symmetric equivalent of the ground truth
     ident = [(np.eye(3), np.zeros(3))]
     sym = [(rot([0, 0, 1], a), np.zeros(3)) for a in range(0, 360, 10)]
-    ok, rot_err, tr_err = bench.pose_errors(R_e, t_gt, R_gt, t_gt, ring, 100.0, True, sym)
+    ok, rot_err, tr_err, _ = bench.pose_errors(R_e, t_gt, R_gt, t_gt, ring, 100.0, True, sym)
     assert ok and rot_err < 1e-6 and tr_err < 1e-9
-    ok, rot_err, _ = bench.pose_errors(R_e, t_gt, R_gt, t_gt, ring, 100.0, False, ident)
+    ok, rot_err, _, _ = bench.pose_errors(R_e, t_gt, R_gt, t_gt, ring, 100.0, False, ident)
     assert not ok and rot_err == pytest.approx(40.0)  # ADD: mean error 2 * 50 * sin(20 deg) = 34 mm > 10 mm
-    ok, _, tr_err = bench.pose_errors(R_gt, t_gt + [0, 0, 9.0], R_gt, t_gt, ring, 100.0, False, ident)
-    assert ok and tr_err == pytest.approx(9.0)
-    assert bench.pose_errors(None, None, R_gt, t_gt, ring, 100.0, True, sym) == (False, np.inf, np.inf)
+    ok, _, tr_err, dz = bench.pose_errors(R_gt, t_gt + [0, 0, 9.0], R_gt, t_gt, ring, 100.0, False, ident)
+    assert ok and tr_err == pytest.approx(9.0) and dz == pytest.approx(9.0)
+    ok, rot_err, tr_err, dz = bench.pose_errors(None, None, R_gt, t_gt, ring, 100.0, True, sym)
+    assert (ok, rot_err, tr_err) == (False, np.inf, np.inf) and np.isnan(dz)
 
 
 def test_bad_arguments_raise(maps):
@@ -286,3 +317,5 @@ def test_bad_arguments_raise(maps):
         solve_pose(mask, front, back, grid, np.eye(2))
     with pytest.raises(ValueError, match="iterations"):
         solve_pose(mask, front, back, grid, K, iterations=0)
+    with pytest.raises(ValueError, match="refine_error"):
+        solve_pose(mask, front, back, grid, K, refine_error="pixels")

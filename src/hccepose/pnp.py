@@ -30,7 +30,9 @@ Samples whose three solving points are collinear/coincident in 3D or in the imag
 are scored at once (numba kernel over hypotheses x points) by counting the scored points (f: front, b: back,
 bf/bfu: front and back) whose reprojection error is below ``threshold_px``. The best hypothesis is refined by
 Levenberg-Marquardt on its inliers (two rounds: refine, re-select inliers, refine), and the result reports the
-inlier count of the final pose and confidence = inliers / scored points.
+inlier count of the final pose and confidence = inliers / scored points. The refinement minimises by default
+the object-space error (each point's distance from its pixel's ray), which is unbiased when the errors are in
+the predicted 3D points; the reprojection error places a noisy prediction too far (:func:`refine_pose`).
 
 Never raises on bad *data* (fewer than 4 usable pixels, NaN coordinates, degenerate samples): it returns
 ``PnPResult(success=False, reason=...)``. Bad *arguments* (shapes, unknown strategy) raise ValueError.
@@ -47,6 +49,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 STRATEGIES = ("f", "b", "bf", "bfu")
+#: What the final Levenberg-Marquardt minimises (see :func:`refine_pose`).
+REFINE_ERRORS = ("object", "image")
 #: Cap on the number of interior points per pixel (see the module docstring).
 MAX_INTERIOR = 128
 #: Pixels per minimal set (P3P: three to solve, one to choose among the solutions).
@@ -551,13 +555,72 @@ def _normal_equations(R, t, K, xyz, uv):
     return JtJ, Jtr, cost
 
 
+@numba.njit(cache=True, nogil=True)
+def _object_space_normal_equations(R, t, rays, xyz):
+    """As :func:`_normal_equations` for the object-space error: r = (I - v v^T)(R X + t), the part of the camera
+    point orthogonal to its pixel's unit ray v (mm)."""
+    JtJ = np.zeros((6, 6))
+    Jtr = np.zeros(6)
+    cost = 0.0
+    M = np.zeros((3, 6))
+    J = np.zeros((3, 6))
+    r = np.zeros(3)
+    Xc = np.zeros(3)
+    M[0, 3], M[1, 4], M[2, 5] = 1.0, 1.0, 1.0
+    for i in range(xyz.shape[0]):
+        for a in range(3):
+            Xc[a] = R[a, 0] * xyz[i, 0] + R[a, 1] * xyz[i, 1] + R[a, 2] * xyz[i, 2] + t[a]
+        along = rays[i, 0] * Xc[0] + rays[i, 1] * Xc[1] + rays[i, 2] * Xc[2]
+        for a in range(3):
+            r[a] = Xc[a] - along * rays[i, a]
+        cost += r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+        # d(Xc)/d(w, dt) = [-[Xc]x | I]; J = (I - v v^T) of it
+        M[0, 1], M[0, 2], M[1, 0], M[1, 2], M[2, 0], M[2, 1] = Xc[2], -Xc[1], -Xc[2], Xc[0], Xc[1], -Xc[0]
+        for b in range(6):
+            vm = rays[i, 0] * M[0, b] + rays[i, 1] * M[1, b] + rays[i, 2] * M[2, b]
+            for a in range(3):
+                J[a, b] = M[a, b] - rays[i, a] * vm
+        for a in range(6):
+            Jtr[a] += J[0, a] * r[0] + J[1, a] * r[1] + J[2, a] * r[2]
+            for b in range(a, 6):
+                JtJ[a, b] += J[0, a] * J[0, b] + J[1, a] * J[1, b] + J[2, a] * J[2, b]
+    for a in range(6):
+        for b in range(a):
+            JtJ[a, b] = JtJ[b, a]
+    return JtJ, Jtr, cost
+
+
+def pixel_rays(K: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """(N, 3) unit viewing rays of image points (N, 2) in the camera frame."""
+    rays = np.c_[uv, np.ones(len(uv))] @ np.linalg.inv(K).T
+    return np.ascontiguousarray(rays / np.linalg.norm(rays, axis=1, keepdims=True))
+
+
 def refine_pose(
-    R: np.ndarray, t: np.ndarray, K: np.ndarray, xyz: np.ndarray, uv: np.ndarray, iterations: int = 10
+    R: np.ndarray, t: np.ndarray, K: np.ndarray, xyz: np.ndarray, uv: np.ndarray, iterations: int = 10,
+    error: str = "object",
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Levenberg-Marquardt on the squared reprojection error of the given correspondences."""
+    """Levenberg-Marquardt on the squared error of the given correspondences.
+
+    ``error="image"``: the reprojection error (pixels). ``error="object"``: the distance of each camera-frame
+    point R X + t from its pixel's viewing ray (mm). The network's errors are in the 3D points X, not in the
+    pixel centres; fitting image positions to noisy X is an errors-in-variables regression whose scale (f / z)
+    is attenuated by var(X) / (var(X) + var(noise)), so the image error places the object too far. The object
+    error takes the noise of X additively and is unbiased (see ``benchmarks/pnp.py`` and ``tests/test_pnp.py``).
+    """
+    if error not in REFINE_ERRORS:
+        raise ValueError(f"error must be one of {REFINE_ERRORS}, got {error!r}")
     R, t = np.array(R, dtype=np.float64), np.array(t, dtype=np.float64).ravel()
     xyz, uv = np.ascontiguousarray(xyz, np.float64), np.ascontiguousarray(uv, np.float64)
-    JtJ, Jtr, cost = _normal_equations(R, t, K, xyz, uv)
+    if error == "object":
+        rays = pixel_rays(K, uv)
+
+        def normal_equations(R, t):
+            return _object_space_normal_equations(R, t, rays, xyz)
+    else:
+        def normal_equations(R, t):
+            return _normal_equations(R, t, K, xyz, uv)
+    JtJ, Jtr, cost = normal_equations(R, t)
     lam = 1e-3
     for _ in range(iterations):
         A = JtJ + lam * np.diag(np.diag(JtJ) + 1e-12)
@@ -567,7 +630,7 @@ def refine_pose(
             break
         dR = _rodrigues(step[0], step[1], step[2])
         R_new, t_new = dR @ R, dR @ t + step[3:]
-        JtJ_n, Jtr_n, cost_n = _normal_equations(R_new, t_new, K, xyz, uv)
+        JtJ_n, Jtr_n, cost_n = normal_equations(R_new, t_new)
         if cost_n <= cost:
             converged = cost - cost_n <= 1e-12 * max(cost, 1e-300) or np.abs(step).max() < 1e-12
             R, t, JtJ, Jtr, cost = R_new, t_new, JtJ_n, Jtr_n, cost_n
@@ -620,6 +683,7 @@ def solve_pose(
     rng=None,
     refine: bool = True,
     minimal_solver: str = "grunert",
+    refine_error: str = "object",
 ) -> PnPResult:
     """Pose (R, t) of the object from predicted front/back coordinates with the constrained RANSAC-PnP.
 
@@ -632,6 +696,8 @@ def solve_pose(
         raise ValueError(f"iterations must be >= 1, got {iterations}")
     if minimal_solver not in ("grunert", "ap3p"):
         raise ValueError(f"minimal_solver must be 'grunert' or 'ap3p', got {minimal_solver!r}")
+    if refine_error not in REFINE_ERRORS:
+        raise ValueError(f"refine_error must be one of {REFINE_ERRORS}, got {refine_error!r}")
     if not (np.isfinite(threshold_px) and threshold_px > 0):
         raise ValueError(f"threshold_px must be a positive number, got {threshold_px}")
     mask, front_xyz, back_xyz, pixel_uv, K = _check_inputs(mask, front_xyz, back_xyz, pixel_uv, K)
@@ -656,7 +722,7 @@ def solve_pose(
     inl = _inlier_mask(R, t, K, xyz, uv, threshold_px)
     if refine:
         for _ in range(2):
-            R_ref, t_ref = refine_pose(R, t, K, xyz[inl], uv[inl])
+            R_ref, t_ref = refine_pose(R, t, K, xyz[inl], uv[inl], error=refine_error)
             new = _inlier_mask(R_ref, t_ref, K, xyz, uv, threshold_px)
             if new.sum() < MIN_SET or not (np.all(np.isfinite(R_ref)) and np.all(np.isfinite(t_ref))):
                 break  # keep the last pose with support
