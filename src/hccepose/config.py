@@ -78,6 +78,7 @@ class TrainConfig:
     device: str = "auto"  # "auto" | "cpu" | "cuda" | "cuda:N"
     amp: bool = True  # mixed precision: float16 on CUDA, bfloat16 on CPUs with native bf16 (AMX / AVX512-BF16)
     sync_bn: bool = False  # SyncBatchNorm under DDP
+    channels_last: bool = True  # NHWC activations (oneDNN / cuDNN convolve them faster: 1.17-1.23x on this CPU)
     seed: int = 0
     minutes: float | None = None  # wall-clock budget; the run stops (and checkpoints) when it is spent
     max_bad_steps: int = 20  # consecutive NaN/inf losses before the run stops

@@ -27,7 +27,7 @@ class DemoConfig:
     out: str = "hccepose-demo"
     object: str | None = None  # built-in object name; None: the default asymmetric one
     minutes: float = 13.0  # training budget
-    train_scenes: int = 20
+    train_scenes: int = 40
     test_scenes: int = 4
     images_per_scene: int = 15
     test_images_per_scene: int = 10
@@ -45,7 +45,8 @@ class DemoConfig:
     warmup_steps: int = 100
     code_mask: str = "gt"
     workers: int = 2  # synthesis processes
-    loader_workers: int = 1  # data-loading processes while training (the network uses the other core)
+    loader_workers: int = 0  # data loading in the training process: on 2 cores a loader process beside the
+    # network's two threads slows both (1-minute runs: 436 steps with 1 worker, 516 with none)
     seed: int = 0
     device: str = "cpu"
     fresh: bool = False

@@ -77,18 +77,20 @@ class Estimator:
     """Pose estimation with one trained network per object id."""
 
     def __init__(self, networks: Sequence[ObjectNetwork], device: str = "cpu", strategy: str = "bfu",
-                 iterations: int = 150, threshold_px: float = 2.0, threshold_output_px: float = 1.5, seed: int = 0):
+                 iterations: int = 150, threshold_px: float = 2.0, threshold_output_px: float = 1.5, seed: int = 0,
+                 refine_error: str = "object"):
         """``threshold_px``: the RANSAC inlier threshold in image pixels (the paper's 2 px), raised per crop to
         ``threshold_output_px`` network output pixels when those are larger (a coarse output, or a large
-        object: a crop of side s at output size n makes each output pixel s / n image pixels wide)."""
+        object: a crop of side s at output size n makes each output pixel s / n image pixels wide).
+        ``refine_error``: what the final PnP refinement minimises (``pnp.refine_pose``)."""
         self.networks = {n.obj_id: n for n in networks}
         if len(self.networks) != len(networks):
             raise ValueError("two checkpoints are for the same object id")
         self.device = torch.device(device)
         for net in self.networks.values():
-            net.model.to(self.device).eval()
+            net.model.to(self.device, memory_format=torch.channels_last).eval()  # NHWC: faster convolutions
         self.strategy, self.iterations, self.threshold_px, self.seed = strategy, iterations, threshold_px, seed
-        self.threshold_output_px = threshold_output_px
+        self.threshold_output_px, self.refine_error = threshold_output_px, refine_error
 
     def inlier_threshold(self, crop: CropBox, output_size: int) -> float:
         """The RANSAC threshold (image pixels) for one crop: see ``__init__``."""
@@ -159,7 +161,7 @@ class Estimator:
             pnp = solve_pose(crop_mask, front_xyz[b], back_xyz[b], crop_pixel_grid(crop, net.output_size), K,
                              strategy=self.strategy, iterations=self.iterations,
                              threshold_px=self.inlier_threshold(crop, net.output_size),
-                             rng=self.seed)
+                             rng=self.seed, refine_error=self.refine_error)
             t5 = time.perf_counter()
             full_mask = crop_mask_to_image(crop_mask, crop, image.shape[:2]) if image_mask else None
             results.append(PoseEstimate(

@@ -531,6 +531,8 @@ def _train(cfg: TrainConfig, ctx: _Dist, resume: bool, nan_steps: set[int], t_st
     train_ds, val_ds = build_datasets(cfg, net_cfg, mesh, info, dataset)
     torch.manual_seed(cfg.seed)  # the same initial weights on every rank
     model = build_network(net_cfg).to(device)
+    memory_format = torch.channels_last if cfg.channels_last else torch.contiguous_format
+    model = model.to(memory_format=memory_format)
     loss_fn = HierarchicalLoss(net_cfg.scheme, net_cfg.levels, cfg.gamma, cfg.sigma, cfg.window, cfg.weighting,
                                code_mask=cfg.code_mask)
     loss_fn.to(device)
@@ -631,7 +633,7 @@ def _train(cfg: TrainConfig, ctx: _Dist, resume: bool, nan_steps: set[int], t_st
             # BatchNorm running stats and the loss histogram change in forward: keep them to undo a skipped step
             saved = [b.detach().clone() for b in state_buffers]
             with autocast_context(device, use_amp):
-                out = ddp(batch["image"])
+                out = ddp(batch["image"].contiguous(memory_format=memory_format))
             loss, stats = loss_fn(out.float(), batch["mask"], batch["front_codes"], batch["back_codes"])
             if step in nan_steps:
                 loss = loss * float("nan")

@@ -21,7 +21,7 @@ _FLAGS = {"dataset": "dataset", "obj_id": "obj_id", "split": "split", "preset": 
           "seed": "seed", "minutes": "minutes", "lr": "lr", "input_size": "input_size", "levels": "levels",
           "scheme": "scheme", "pretrained": None, "amp": "amp", "sync_bn": "sync_bn",
           "checkpoint_interval": "checkpoint_interval", "lr_schedule": "lr_schedule", "warmup_steps": "warmup_steps",
-          "cache_images": "cache_images"}
+          "cache_images": "cache_images", "channels_last": "channels_last"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,6 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--warmup-steps", dest="warmup_steps", type=int, help="linear learning-rate warm-up steps [0]")
     a("--cache-images", dest="cache_images", action=argparse.BooleanOptionalAction, default=None,
       help="keep decoded images in memory in each loader worker (about 1 MB per 640x480 image)")
+    a("--channels-last", dest="channels_last", action=argparse.BooleanOptionalAction, default=None,
+      help="NHWC memory format for the network's activations [on]")
     a("--input-size", dest="input_size", type=int, help="crop size fed to the network (output = half)")
     a("--levels", type=int, help="code levels per coordinate (default 8)")
     a("--scheme", choices=("hcce", "hbce", "cce"), help="coordinate code (default hcce)")
