@@ -44,11 +44,12 @@ def _box(mesh):
     return [lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]]
 
 
-def test_exact_codes_recover_the_pose():
+@pytest.mark.parametrize("refine_error", ["object", "image"])
+def test_exact_codes_recover_the_pose(refine_error):
     mesh, info = builtin_object("drill")
     box = _box(mesh)
     net, labels = _exact_network(mesh, info, box)
-    est = Estimator([net], seed=0)
+    est = Estimator([net], seed=0, refine_error=refine_error)
     image = np.zeros((240, 320, 3), np.uint8)
     out = est.estimate(image, K, [BoxDetection(1, tuple(box), 0.9), BoxDetection(7, tuple(box), 0.5)])
     assert len(out) == 1  # object 7 has no network: ignored

@@ -81,6 +81,20 @@ def test_resume_equals_uninterrupted(root, tmp_path):
     assert not list((tmp_path / "b").glob("*.tmp"))  # atomic writes leave no temporary file
 
 
+def test_channels_last_changes_the_layout_not_the_numbers(root, tmp_path):
+    """NHWC activations (the default) and NCHW train the same steps to float32 rounding (same seed, so the same
+    samples; float32, as bfloat16 rounds the two layouts' sums differently)."""
+    nhwc = train(_cfg(root, tmp_path / "nhwc", iterations=3, amp=False))
+    nchw = train(_cfg(root, tmp_path / "nchw", iterations=3, amp=False, channels_last=False))
+    assert [h["loss"] for h in nhwc.history] == pytest.approx([h["loss"] for h in nchw.history], rel=1e-4)
+    # (weights are not compared: Adam turns rounding-level gradients of either sign into steps of lr)
+    conv = "trunk.conv1.weight"
+    a = torch.load(nhwc.last_checkpoint, weights_only=True)["model"][conv]
+    b = torch.load(nchw.last_checkpoint, weights_only=True)["model"][conv]
+    assert a.is_contiguous(memory_format=torch.channels_last) and not a.is_contiguous()
+    assert b.is_contiguous()
+
+
 def test_checkpoint_carries_inference_meta_and_validation(root, tmp_path):
     cfg = _cfg(root, tmp_path / "v", iterations=2, val_scenes=[2], val_interval=1, scenes=[0, 1])
     result = train(cfg)
@@ -174,9 +188,11 @@ def test_cli_lite_preset_with_the_cpu_schedule(root, tmp_path):
     out = tmp_path / "lite"
     assert main(["train", "--dataset", str(root), "--obj-id", "1", "--preset", "lite", "--input-size", "32",
                  "--iterations", "3", "--batch-size", "2", "--workers", "0", "--lr-schedule", "cosine",
-                 "--warmup-steps", "2", "--cache-images", "--out", str(out), "--no-progress"]) == 0
+                 "--warmup-steps", "2", "--cache-images", "--no-channels-last", "--out", str(out),
+                 "--no-progress"]) == 0
     cfg = load_config(out / "config.yaml")
     assert (cfg.preset, cfg.lr_schedule, cfg.warmup_steps, cfg.cache_images) == ("lite", "cosine", 2, True)
+    assert cfg.channels_last is False
     _, meta = load_checkpoint(out / "last.pt")
     assert meta["network"].backbone == "lite" and meta["input_size"] == 32 and meta["step"] == 3
 

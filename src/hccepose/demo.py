@@ -33,6 +33,8 @@ class DemoConfig:
     test_images_per_scene: int = 10
     width: int = 640
     height: int = 480
+    train_distractors: int = 3  # other objects in each scene (occluders)
+    test_distractors: int = 5
     placement: str = "resting"  # objects at rest on the table, as physics drops them (synth --placement)
     # CPU-budget training (the paper: resnet34 at 256 px, 8 levels, lr 2e-4 constant, predicted-mask code loss,
     # ~50k GPU iterations): the narrow "lite" network at 64 -> 32 px, 4 code levels (the ones a few thousand
@@ -73,7 +75,8 @@ def build_dataset(cfg: DemoConfig, obj: str, dataset: Path) -> dict:
 
     key = {"object": obj, "train_scenes": cfg.train_scenes, "test_scenes": cfg.test_scenes,
            "images_per_scene": cfg.images_per_scene, "test_images_per_scene": cfg.test_images_per_scene,
-           "width": cfg.width, "height": cfg.height, "seed": cfg.seed, "placement": cfg.placement}
+           "width": cfg.width, "height": cfg.height, "seed": cfg.seed, "placement": cfg.placement,
+           "train_distractors": cfg.train_distractors, "test_distractors": cfg.test_distractors}
     marker = dataset / "demo_dataset.json"
     if _cached(marker, key):
         return {"cached": True}
@@ -82,11 +85,13 @@ def build_dataset(cfg: DemoConfig, obj: str, dataset: Path) -> dict:
     common = {"out": dataset, "objects": (obj,), "width": cfg.width, "height": cfg.height,
               "workers": max(1, cfg.workers), "progress": cfg.progress, "placement": cfg.placement}
     train = generate_split(SynthConfig(split="train_pbr", scenes=cfg.train_scenes,
-                                       images_per_scene=cfg.images_per_scene, seed=cfg.seed, distractors=3,
+                                       images_per_scene=cfg.images_per_scene, seed=cfg.seed,
+                                       distractors=cfg.train_distractors,
                                        **common))
     # held out: other scene ids and seed, more occluders
     test = generate_split(SynthConfig(split="test", scenes=cfg.test_scenes, images_per_scene=cfg.test_images_per_scene,
-                                      seed=cfg.seed + 10_000, distractors=5, first_scene_id=1000, **common))
+                                      seed=cfg.seed + 10_000, distractors=cfg.test_distractors, first_scene_id=1000,
+                                      **common))
     _mark(marker, key)
     return {"cached": False, "train": train.as_dict(), "test": test.as_dict()}
 
