@@ -28,7 +28,7 @@ class DemoConfig:
     object: str | None = None  # built-in object name; None: the default asymmetric one
     minutes: float = 13.0  # training budget
     train_scenes: int = 40
-    test_scenes: int = 4
+    test_scenes: int = 8  # 4 scenes leave the scores to a few layouts (two 4-scene splits: ADD(-S) 0.37 and 0.42)
     images_per_scene: int = 15
     test_images_per_scene: int = 10
     width: int = 640
