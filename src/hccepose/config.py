@@ -60,7 +60,7 @@ class TrainConfig:
     dzi_scale: tuple[float, float] = (0.75, 1.25)
     augment: bool = True
     augment_p: float = 0.8
-    cache_images: bool = False  # keep decoded images in memory in each loader worker (~1 MB per VGA image)
+    cache_images: bool = False  # keep decoded images in each data-loading process (~1 MB per VGA image)
     # loss (paper Sec. 3.3; defaults from the authors' code)
     gamma: float = 3.0
     sigma: float = 3.0

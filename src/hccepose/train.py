@@ -530,9 +530,8 @@ def _train(cfg: TrainConfig, ctx: _Dist, resume: bool, nan_steps: set[int], t_st
     mesh, info = load_object(dataset, cfg.obj_id)
     train_ds, val_ds = build_datasets(cfg, net_cfg, mesh, info, dataset)
     torch.manual_seed(cfg.seed)  # the same initial weights on every rank
-    model = build_network(net_cfg).to(device)
     memory_format = torch.channels_last if cfg.channels_last else torch.contiguous_format
-    model = model.to(memory_format=memory_format)
+    model = build_network(net_cfg).to(device, memory_format=memory_format)
     loss_fn = HierarchicalLoss(net_cfg.scheme, net_cfg.levels, cfg.gamma, cfg.sigma, cfg.window, cfg.weighting,
                                code_mask=cfg.code_mask)
     loss_fn.to(device)

@@ -12,7 +12,7 @@ import logging
 import os
 import sys
 
-from hccepose.config import ConfigError, TrainConfig, read_mapping
+from hccepose.config import LR_SCHEDULES, ConfigError, TrainConfig, read_mapping
 
 # flag dest -> TrainConfig field (flags left at None do not override the file)
 _FLAGS = {"dataset": "dataset", "obj_id": "obj_id", "split": "split", "preset": "preset", "iterations": "iterations",
@@ -36,11 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--iterations", type=int, help="training iterations (steps)")
     a("--batch-size", dest="batch_size", type=int, help="batch size per process (default 24)")
     a("--lr", type=float, help="Adam learning rate (default 2e-4, constant)")
-    a("--lr-schedule", dest="lr_schedule", choices=("constant", "cosine"),
+    a("--lr-schedule", dest="lr_schedule", choices=LR_SCHEDULES,
       help="constant, or cosine decay over the run (--iterations or --minutes, whichever ends it) [constant]")
     a("--warmup-steps", dest="warmup_steps", type=int, help="linear learning-rate warm-up steps [0]")
     a("--cache-images", dest="cache_images", action=argparse.BooleanOptionalAction, default=None,
-      help="keep decoded images in memory in each loader worker (about 1 MB per 640x480 image)")
+      help="keep decoded images in memory in each data-loading process (about 1 MB per 640x480 image)")
     a("--channels-last", dest="channels_last", action=argparse.BooleanOptionalAction, default=None,
       help="NHWC memory format for the network's activations [on]")
     a("--input-size", dest="input_size", type=int, help="crop size fed to the network (output = half)")

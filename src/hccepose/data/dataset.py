@@ -15,8 +15,9 @@ Sample (a dict of tensors; ``S`` = input size, ``h = w`` = output size, ``C`` = 
 - ``meta``: ``scene_id``, ``im_id``, ``gt_id``, ``obj_id`` (int64), ``index``, ``epoch``, ``K`` [3, 3],
   ``crop`` [3] = (cx, cy, side), ``R`` [3, 3], ``t`` [3] (float64; the GT pose, not the label pose).
 
-With ``cache_images`` every worker process keeps the decoded images (and bit-packed masks) it has read, so
-an epoch's later passes skip the decoding: about 1 MB per 640 x 480 image per worker.
+With ``cache_images`` every process that loads samples (each worker, or the training process) keeps the
+decoded images (and bit-packed masks) it has read, so an epoch's later passes skip the decoding: about 1 MB
+per 640 x 480 image per process.
 
 Targets are rendered by :func:`hccepose.render.render_labels` at the same :class:`CropBox` as the RGB crop, at
 output resolution, under the symmetry-canonical pose. An unreadable image or mask is a logged skip: the
