@@ -16,7 +16,7 @@ from hccepose import codec
 from hccepose.bop import BopDataset, read_rgb
 from hccepose.config import ConfigError, TrainConfig, load_config, save_config
 from hccepose.data import CropDataset, CropSettings, StepSampler, collect_instances, dzi_crop, warp_image
-from hccepose.data.augment import augment, build_augmentation, seed_ops
+from hccepose.data.augment import augment, blur_settings, build_augmentation, seed_ops
 from hccepose.data.tiny import TINY_OBJ_ID, tiny_dataset
 from hccepose.geometry import square_crop
 from hccepose.mesh import load_models_dir
@@ -152,6 +152,39 @@ def test_augmentation_is_seeded_and_keeps_format():
     assert outs[0].dtype == np.uint8 and outs[0].shape == img.shape
     changed = np.mean([not np.array_equal(augment(chain, img, np.random.default_rng(s)), img) for s in range(20)])
     assert changed > 0.8
+
+
+def test_blur_scales_with_the_crop_size(tiny):
+    # the paper's settings are pixels of a 256-px crop: sigma 0.1-3, motion kernel 3-7
+    assert blur_settings(256) == ((3, 7), (0.1, 3.0))
+    (k64, sigma64), (k512, sigma512) = blur_settings(64), blur_settings(512)
+    assert k64 == (3, 3) and sigma64 == pytest.approx((0.025, 0.75))
+    assert k512 == (5, 13) and sigma512 == pytest.approx((0.2, 6.0))
+    with pytest.raises(ValueError, match="input_size"):
+        blur_settings(0)
+    # the dataset builds its chain for its own input size
+    root, *_ = tiny
+    ds = BopDataset(root)
+    meshes, infos = load_models_dir(ds.models_dir)
+    d = CropDataset(collect_instances(ds, "train_pbr", TINY_OBJ_ID), meshes[TINY_OBJ_ID], infos[TINY_OBJ_ID],
+                    CropSettings(input_size=64, output_size=32, levels=4), seed=0)
+    blur = next(op for op in d._chain.transforms if type(op).__name__ == "GaussianBlur")
+    assert tuple(blur.sigma_limit) == pytest.approx((0.025, 0.75))
+    # the same 64-px edge: the 64-px chain's blur spreads it over fewer columns than the 256-px settings do
+    img = np.zeros((64, 64, 3), np.uint8)
+    img[:, 32:] = 255
+
+    def mean_edge_width(input_size: int) -> float:
+        op = next(op for op in build_augmentation(1.0, input_size).transforms if type(op).__name__ == "GaussianBlur")
+        op.p = 1.0
+        widths = []
+        for seed in range(20):
+            op.set_random_seed(seed)
+            row = op(image=img)["image"][0, :, 0]
+            widths.append(np.count_nonzero((row > 0) & (row < 255)))
+        return float(np.mean(widths))
+
+    assert mean_edge_width(64) < 0.5 * mean_edge_width(256)
 
 
 def test_unreadable_image_is_a_logged_skip(tiny, tmp_path, caplog):

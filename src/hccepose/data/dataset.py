@@ -80,7 +80,8 @@ class CropDataset(Dataset):
         self.seed = int(seed)
         self.max_retries = int(max_retries)
         codec.code_channels(self.settings.scheme, self.settings.levels)  # validates scheme / levels
-        self._chain = build_augmentation(self.settings.augment_p) if self.settings.augment else None
+        self._chain = (build_augmentation(self.settings.augment_p, self.settings.input_size) if self.settings.augment
+                       else None)
         self.skipped = 0
         self._rgb_cache: dict[str, np.ndarray] = {}
         self._mask_cache: dict[str, tuple[np.ndarray, tuple[int, int]]] = {}
