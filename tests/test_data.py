@@ -152,6 +152,10 @@ def test_augmentation_is_seeded_and_keeps_format():
     assert outs[0].dtype == np.uint8 and outs[0].shape == img.shape
     changed = np.mean([not np.array_equal(augment(chain, img, np.random.default_rng(s)), img) for s in range(20)])
     assert changed > 0.8
+    # the chain's own probability: with p = 0.5 about half the images come back untouched
+    half = build_augmentation(p=0.5)
+    changed = np.mean([not np.array_equal(augment(half, img, np.random.default_rng(s)), img) for s in range(200)])
+    assert abs(changed - 0.5) < 0.1
 
 
 def test_blur_scales_with_the_crop_size(tiny):

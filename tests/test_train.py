@@ -86,8 +86,11 @@ def test_channels_last_changes_the_layout_not_the_numbers(root, tmp_path):
     samples; float32, as bfloat16 rounds the two layouts' sums differently)."""
     nhwc = train(_cfg(root, tmp_path / "nhwc", iterations=3, amp=False))
     nchw = train(_cfg(root, tmp_path / "nchw", iterations=3, amp=False, channels_last=False))
-    assert [h["loss"] for h in nhwc.history] == pytest.approx([h["loss"] for h in nchw.history], rel=1e-4)
-    # (weights are not compared: Adam turns rounding-level gradients of either sign into steps of lr)
+    losses = [[h["loss"] for h in run.history] for run in (nhwc, nchw)]
+    assert losses[0][0] == pytest.approx(losses[1][0], rel=1e-5)  # the first step: the same forward pass
+    # later steps to 1e-3: Adam turns rounding-level gradients of either sign into steps of lr (a layout bug
+    # changes the loss in the first digits); the weights are not compared for the same reason
+    assert losses[0][1:] == pytest.approx(losses[1][1:], rel=1e-3)
     conv = "trunk.conv1.weight"
     a = torch.load(nhwc.last_checkpoint, weights_only=True)["model"][conv]
     b = torch.load(nchw.last_checkpoint, weights_only=True)["model"][conv]

@@ -63,17 +63,21 @@ def build_augmentation(p: float = 0.8, input_size: int = REFERENCE_INPUT_SIZE) -
 def augment(chain: A.Compose, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Apply ``chain`` to a uint8 RGB image with randomness drawn from ``rng`` (deterministic per rng state).
 
-    ``Compose.set_random_seed`` gives every op the same seed, which makes the ops' "apply?" draws identical
-    (all ops fire together or none does: albumentations 2.0.8); so each op gets its own seed here.
+    Whether the chain runs at all (its ``p``) is drawn from ``rng`` too; then each op gets its own seed
+    (:func:`seed_ops`) and the chain is applied with ``force_apply``. ``Compose.set_random_seed`` is not used:
+    it gives every op the same seed, which makes the ops' "apply?" draws identical (all ops fire together or
+    none does: albumentations 2.0.8), and re-seeding every op per sample is a fifth of a sample's cost.
     """
+    image = np.ascontiguousarray(image)
+    if rng.random() >= chain.p:
+        return image
     seed_ops(chain, rng)
-    out = chain(image=np.ascontiguousarray(image))["image"]
+    out = chain(image=image, force_apply=True)["image"]
     return np.ascontiguousarray(out, dtype=np.uint8)
 
 
 def seed_ops(chain: A.Compose, rng: np.random.Generator) -> None:
-    """Seed the chain and each of its ops from ``rng`` (distinct seeds, see :func:`augment`)."""
-    seeds = rng.integers(0, 2**31 - 1, size=1 + len(chain.transforms))
-    chain.set_random_seed(int(seeds[0]))
-    for op, seed in zip(chain.transforms, seeds[1:]):
+    """Seed each op of the chain from ``rng`` (distinct seeds, see :func:`augment`)."""
+    seeds = rng.integers(0, 2**31 - 1, size=len(chain.transforms))
+    for op, seed in zip(chain.transforms, seeds):
         op.set_random_seed(int(seed))
