@@ -68,6 +68,24 @@ def test_exact_codes_recover_the_pose(refine_error):
     assert e.mask[int(round(v)), int(round(u))]
 
 
+def test_mask_threshold_picks_the_pixels_used():
+    mesh, info = builtin_object("drill")
+    box = _box(mesh)
+    net, labels = _exact_network(mesh, info, box)
+    # inside the silhouette: probability 0.8 on the left half of the crop, 0.95 on the right half
+    unsure = np.zeros_like(labels.mask)
+    unsure[:, : labels.mask.shape[1] // 2] = True
+    mask_logit = np.where(labels.mask, np.where(unsure, _logit(np.array(0.8)), _logit(np.array(0.95))), -12.0)
+    net.model.logits[0, 0] = torch.from_numpy(mask_logit.astype(np.float32))
+    image = np.zeros((240, 320, 3), np.uint8)
+    for threshold, expected in ((0.5, labels.mask), (0.9, labels.mask & ~unsure)):
+        e = Estimator([net], seed=0, mask_threshold=threshold).estimate(image, K, [BoxDetection(1, tuple(box), 1.0)])[0]
+        assert np.array_equal(e.crop_mask, expected)
+        assert e.success and np.linalg.norm(e.t - T_GT) < 1.0  # the exact codes of the half still give the pose
+    with pytest.raises(ValueError, match="mask_threshold"):
+        Estimator([net], mask_threshold=1.0)
+
+
 def test_decode_levels_skip_the_noisy_fine_levels():
     """Codes exact at levels 1-3 and noise at 4-8: decoding 3 levels gives the labels back, all 8 do not."""
     mesh, info = builtin_object("drill")

@@ -78,11 +78,14 @@ class Estimator:
 
     def __init__(self, networks: Sequence[ObjectNetwork], device: str = "cpu", strategy: str = "bfu",
                  iterations: int = 150, threshold_px: float = 2.0, threshold_output_px: float = 1.5, seed: int = 0,
-                 refine_error: str = "object"):
+                 refine_error: str = "object", mask_threshold: float = 0.5):
         """``threshold_px``: the RANSAC inlier threshold in image pixels (the paper's 2 px), raised per crop to
         ``threshold_output_px`` network output pixels when those are larger (a coarse output, or a large
         object: a crop of side s at output size n makes each output pixel s / n image pixels wide).
-        ``refine_error``: what the final PnP refinement minimises (``pnp.refine_pose``)."""
+        ``refine_error``: what the final PnP refinement minimises (``pnp.refine_pose``). ``mask_threshold``: the
+        mask probability from which a pixel is the object's (its correspondences are used)."""
+        if not 0.0 < mask_threshold < 1.0:
+            raise ValueError(f"mask_threshold must be in (0, 1), got {mask_threshold!r}")
         self.networks = {n.obj_id: n for n in networks}
         if len(self.networks) != len(networks):
             raise ValueError("two checkpoints are for the same object id")
@@ -91,6 +94,7 @@ class Estimator:
             net.model.to(self.device, memory_format=torch.channels_last).eval()  # NHWC: faster convolutions
         self.strategy, self.iterations, self.threshold_px, self.seed = strategy, iterations, threshold_px, seed
         self.threshold_output_px, self.refine_error = threshold_output_px, refine_error
+        self.mask_threshold = float(mask_threshold)
 
     def inlier_threshold(self, crop: CropBox, output_size: int) -> float:
         """The RANSAC threshold (image pixels) for one crop: see ``__init__``."""
@@ -157,7 +161,7 @@ class Estimator:
         results = []
         for b, (det, crop) in enumerate(zip(dets, crops)):
             t4 = time.perf_counter()
-            crop_mask = mask_prob[b] >= 0.5
+            crop_mask = mask_prob[b] >= self.mask_threshold
             pnp = solve_pose(crop_mask, front_xyz[b], back_xyz[b], crop_pixel_grid(crop, net.output_size), K,
                              strategy=self.strategy, iterations=self.iterations,
                              threshold_px=self.inlier_threshold(crop, net.output_size),
