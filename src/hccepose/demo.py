@@ -38,14 +38,18 @@ class DemoConfig:
     placement: str = "resting"  # objects at rest on the table, as physics drops them (synth --placement)
     # CPU-budget training (the paper: resnet34 at 256 px, 8 levels, lr 2e-4 constant, predicted-mask code loss,
     # ~50k GPU iterations): the narrow "lite" network at 64 -> 32 px, 4 code levels (the ones a few thousand
-    # steps can learn), a warmed-up cosine from 3e-3, GT-mask code loss; bfloat16 where the CPU has it.
+    # steps can learn), batch 32 (5.1 ms per sample against 7.1 at batch 16 on 2 cores), a warmed-up cosine
+    # from 6e-3, GT-mask code loss; bfloat16 where the CPU has it.
     preset: str = "lite"
     levels: int = 4
-    batch_size: int = 16
-    lr: float = 3e-3
+    batch_size: int = 32
+    lr: float = 6e-3
     lr_schedule: str = "cosine"
     warmup_steps: int = 100
     code_mask: str = "gt"
+    # the GDR-Net colour chain on half the crops, not 80 % (TrainConfig.augment_p): the test split comes from
+    # the same renderer, and in a 13-minute run the chain's cost in fit outweighed its robustness
+    augment_p: float = 0.5
     workers: int = 2  # synthesis processes
     loader_workers: int = 0  # data loading in the training process: on 2 cores a loader process beside the
     # network's two threads slows both (1-minute runs: 436 steps with 1 worker, 516 with none)
@@ -103,6 +107,7 @@ def train_network(cfg: DemoConfig, dataset: Path, run_dir: Path) -> dict:
 
     settings = {"preset": cfg.preset, "levels": cfg.levels, "lr": cfg.lr, "lr_schedule": cfg.lr_schedule,
                 "warmup_steps": cfg.warmup_steps, "code_mask": cfg.code_mask, "batch_size": cfg.batch_size,
+                "augment_p": cfg.augment_p,
                 "minutes": cfg.minutes, "seed": cfg.seed, "device": cfg.device}
     made_by = dataset / "demo_dataset.json"  # a rebuilt dataset invalidates the run
     key = {"dataset": str(dataset.resolve()), "dataset_settings": json.loads(made_by.read_text()) if made_by.is_file()
