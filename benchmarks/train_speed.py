@@ -7,6 +7,8 @@
 - ``loader``: samples/s of the real data pipeline alone (JPEG read, DZI crop, augmentation, label rendering,
   codes) on a tiny synthetic dataset at 640x480, with 0 and 2 workers, at the default crop sizes (256 -> 128).
 - ``loader_over_train``: loader samples/s (2 workers) / resnet34 training samples/s; > 1 means the loader keeps up.
+- ``adam_step_ms``: one Adam step of the lite network's parameters, PyTorch's per-tensor loop (the baseline)
+  against the fused kernel that training uses, and the ``speedup``.
 - ``cpu_bf16``: on a CPU with native bfloat16 (``hccepose.train.cpu_has_fast_bf16``), the same network steps
   under bfloat16 autocast (what ``amp`` does in training there) and ``speedup`` over float32 in the same run.
 
@@ -44,7 +46,7 @@ def bench_network(preset: str, batch_size: int, iterations: int, device_name: st
     base_rss = _rss_mb()
     net = build_network(cfg).to(device).train()
     loss_fn = HierarchicalLoss(cfg.scheme, cfg.levels).to(device)
-    opt = torch.optim.Adam(net.parameters(), lr=2e-4)
+    opt = torch.optim.Adam(net.parameters(), lr=2e-4, fused=device.type in ("cpu", "cuda"))  # as training
     s, o, c = cfg.input_size, cfg.output_size, cfg.code_channels
     x = torch.randn(batch_size, 3, s, s, device=device)
     mask = (torch.rand(batch_size, o, o, device=device) > 0.5).float()
@@ -77,6 +79,32 @@ def bench_network(preset: str, batch_size: int, iterations: int, device_name: st
             "seconds_per_step": round(dt / iterations, 4), "samples_per_s": round(batch_size * iterations / dt, 3),
             "peak_memory_mb": round(peak, 1), "memory_kind": "cuda_max_allocated" if device.type == "cuda"
             else "cpu_peak_rss_growth", "parameters_m": round(sum(p.numel() for p in net.parameters()) / 1e6, 2)}
+
+
+def bench_adam(device_name: str, steps: int = 50) -> dict:
+    """Milliseconds per Adam step of the lite network's parameters: the per-tensor loop and the fused kernel."""
+    import torch
+
+    from hccepose.model import PRESETS, build_network
+
+    device = torch.device(device_name)
+    net = build_network(PRESETS["lite"]).to(device)
+    for param in net.parameters():
+        param.grad = torch.randn_like(param)
+    out = {}
+    for name, fused in (("loop", False), ("fused", True)):
+        opt = torch.optim.Adam(net.parameters(), lr=1e-3, fused=fused)
+        opt.step()  # state allocation
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            opt.step()
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        out[name] = round((time.perf_counter() - t0) / steps * 1e3, 3)
+    out["speedup"] = round(out["loop"] / out["fused"], 2)
+    return out
 
 
 def bench_loader(root: Path, workers: int, batch_size: int, batches: int) -> dict:
@@ -134,6 +162,7 @@ def main() -> None:
     presets = list(dict.fromkeys(["resnet34", *args.presets]))
     for preset in presets:
         result["networks"][preset] = run_one(preset)
+    result["adam_step_ms"] = bench_adam(args.device)
     if args.device == "cpu" and cpu_has_fast_bf16():
         result["cpu_bf16"] = {}
         for preset in presets:
