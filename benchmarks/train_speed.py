@@ -1,7 +1,8 @@
 """Training throughput on this machine: one JSON object on stdout.
 
 - ``networks``: per preset (resnet34, effnet-b4, small, lite at their own input sizes) training samples/s of
-  network + hierarchical loss + Adam step on random inputs (``--iterations`` timed steps after one warm-up),
+  network + hierarchical loss + Adam step on random inputs (``--iterations`` timed steps after one warm-up;
+  NHWC activations and fused Adam, as training),
   and the peak memory of that (CUDA: max allocated; CPU: growth of the process's peak RSS, each preset in its
   own subprocess so the figures do not mix).
 - ``loader``: samples/s of the real data pipeline alone (JPEG read, DZI crop, augmentation, label rendering,
@@ -44,11 +45,11 @@ def bench_network(preset: str, batch_size: int, iterations: int, device_name: st
     cfg = PRESETS[preset]
     torch.manual_seed(0)
     base_rss = _rss_mb()
-    net = build_network(cfg).to(device).train()
+    net = build_network(cfg).to(device, memory_format=torch.channels_last).train()  # NHWC, as training
     loss_fn = HierarchicalLoss(cfg.scheme, cfg.levels).to(device)
     opt = torch.optim.Adam(net.parameters(), lr=2e-4, fused=device.type in ("cpu", "cuda"))  # as training
     s, o, c = cfg.input_size, cfg.output_size, cfg.code_channels
-    x = torch.randn(batch_size, 3, s, s, device=device)
+    x = torch.randn(batch_size, 3, s, s, device=device).contiguous(memory_format=torch.channels_last)
     mask = (torch.rand(batch_size, o, o, device=device) > 0.5).float()
     codes = torch.rand(batch_size, c, o, o, device=device)
     use_amp = device.type == "cuda" or cpu_amp
