@@ -39,7 +39,7 @@ def bench_network(preset: str, batch_size: int, iterations: int, device_name: st
     import torch
 
     from hccepose.model import PRESETS, HierarchicalLoss, build_network
-    from hccepose.train import autocast_context
+    from hccepose.train import adam_optimizer, autocast_context
 
     device = torch.device(device_name)
     cfg = PRESETS[preset]
@@ -47,7 +47,7 @@ def bench_network(preset: str, batch_size: int, iterations: int, device_name: st
     base_rss = _rss_mb()
     net = build_network(cfg).to(device, memory_format=torch.channels_last).train()  # NHWC, as training
     loss_fn = HierarchicalLoss(cfg.scheme, cfg.levels).to(device)
-    opt = torch.optim.Adam(net.parameters(), lr=2e-4, fused=device.type in ("cpu", "cuda"))  # as training
+    opt = adam_optimizer(net.parameters(), 2e-4, device)  # as training
     s, o, c = cfg.input_size, cfg.output_size, cfg.code_channels
     x = torch.randn(batch_size, 3, s, s, device=device).contiguous(memory_format=torch.channels_last)
     mask = (torch.rand(batch_size, o, o, device=device) > 0.5).float()

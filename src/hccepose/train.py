@@ -404,6 +404,12 @@ def select_decode_levels(model: nn.Module, dataset: CropDataset, device: torch.d
 # ------------------------------------------------------------------------------------------------- loop
 
 
+def adam_optimizer(params, lr: float, device: torch.device) -> torch.optim.Adam:
+    """Adam as training uses it: the fused kernel where PyTorch has one (CPU and CUDA; one step of the lite
+    network 4.1 -> 1.2 ms on 2 CPU cores, ``benchmarks/train_speed.py``), else the per-tensor loop."""
+    return torch.optim.Adam(params, lr=lr, fused=device.type in ("cpu", "cuda"))
+
+
 def cpu_has_fast_bf16() -> bool:
     """Whether this CPU multiplies bfloat16 natively (AMX tiles or AVX512-BF16), so that bfloat16 autocast
     speeds training up (``benchmarks/train_speed.py`` on a 2-core AMX machine: 1.3x lite, 1.6x small, 2.9x
@@ -535,8 +541,7 @@ def _train(cfg: TrainConfig, ctx: _Dist, resume: bool, nan_steps: set[int], t_st
     loss_fn = HierarchicalLoss(net_cfg.scheme, net_cfg.levels, cfg.gamma, cfg.sigma, cfg.window, cfg.weighting,
                                code_mask=cfg.code_mask)
     loss_fn.to(device)
-    # the fused kernel (CPU and CUDA): one Adam step of the lite network 5.0 -> 1.6 ms on 2 CPU cores
-    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, fused=device.type in ("cpu", "cuda"))
+    optimizer = adam_optimizer(model.parameters(), cfg.lr, device)
     use_amp = amp_enabled(cfg, device)
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp and device.type == "cuda")  # bfloat16 needs no scaling
 
