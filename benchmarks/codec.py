@@ -21,7 +21,7 @@ import json
 
 import numpy as np
 
-from hccepose import codec
+from hccepose.core import codec
 
 
 def _stats(err_bins: np.ndarray) -> dict[str, float]:

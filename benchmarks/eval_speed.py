@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from hccepose.bop import BopDataset, PoseResult, write_results_csv
+from hccepose.core.geometry import rotation_about_axis
 from hccepose.evaluate.api import evaluate_results
-from hccepose.geometry import rotation_about_axis
 from hccepose.synth import SynthConfig, generate_split
 
 

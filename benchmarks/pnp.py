@@ -2,7 +2,7 @@
 
     python benchmarks/pnp.py [--quick] [--poses N] [--seed S]
 
-Inputs: every built-in object (``hccepose.objects``) at random poses, rendered with ``render_object`` straight
+Inputs: every built-in object (``hccepose.synth.objects``) at random poses, rendered with ``render_object`` straight
 into a 128 x 128 crop (``square_crop`` of the projected-vertex box, scale 1.5, ``crop_camera``), with
 ``crop_pixel_grid`` giving each crop pixel's image point in a 640 x 480 LM-like camera. The exact front/back maps
 are then corrupted by a FIXED noise model (``NOISE``, chosen before any strategy was compared), in this order:
@@ -11,7 +11,7 @@ are then corrupted by a FIXED noise model (``NOISE``, chosen before any strategy
    flip membership of the predicted mask with probability ``border_flip``; a pixel that joins the mask takes
    the coordinates of its nearest true mask pixel (what a smooth decoder extrapolates).
 2. Per-level code errors: the coordinates are normalised with models_info's box, HCCE-encoded (8 levels,
-   ``hccepose.codec``), and level l of each axis of each surface is mispredicted (code c -> 1 - c, i.e. its
+   ``hccepose.core.codec``), and level l of each axis of each surface is mispredicted (code c -> 1 - c, i.e. its
    bit flips) with probability ``code_flip_finest * 2 ** (l - 8)``: finest level 10 %, coarsest 0.08 %.
    Decoding (sub-bin) turns a flip at level l into the mirror jump of HCCE at that scale.
 3. Gaussian coordinate noise, sigma = ``gauss_frac`` (2 %) of the diameter, per coordinate and surface.
@@ -55,9 +55,9 @@ from scipy import ndimage  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from hccepose import codec  # noqa: E402
-from hccepose.geometry import crop_camera, crop_pixel_grid, project, square_crop, symmetry_transforms  # noqa: E402
-from hccepose.pnp import STRATEGIES, solve_pose  # noqa: E402
+from hccepose.core import codec  # noqa: E402
+from hccepose.core.geometry import crop_camera, crop_pixel_grid, project, square_crop, symmetry_transforms  # noqa: E402
+from hccepose.pnp.solver import STRATEGIES, solve_pose  # noqa: E402
 from hccepose.render import render_object  # noqa: E402
 
 K_IMAGE = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
@@ -171,7 +171,7 @@ def main(argv=None) -> int:
     ap.add_argument("--poses", type=int, default=None, help="poses per object (default 100, quick 12)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    from hccepose.objects import BUILTIN_OBJECTS, builtin_object
+    from hccepose.synth.objects import BUILTIN_OBJECTS, builtin_object
 
     cv2.setNumThreads(1)
     n_poses = args.poses or (12 if args.quick else 100)

@@ -18,7 +18,7 @@ import time
 import numpy as np
 import trimesh
 
-from hccepose.geometry import CropBox, crop_camera, rotation_about_axis, square_crop
+from hccepose.core.geometry import CropBox, crop_camera, rotation_about_axis, square_crop
 from hccepose.mesh import Mesh
 from hccepose.render import render_labels, render_object, render_rgb, render_scene
 

@@ -16,9 +16,9 @@ import cv2
 import numpy as np
 
 from hccepose.bop import BopDataset
-from hccepose.codec import normalise
-from hccepose.geometry import square_crop
-from hccepose.mesh import load_models_dir
+from hccepose.bop.models_dir import load_models_dir
+from hccepose.core.codec import normalise
+from hccepose.core.geometry import square_crop
 from hccepose.render import render_labels
 from hccepose.synth import SynthConfig, generate_split
 

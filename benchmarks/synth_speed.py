@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hccepose.objects import BUILTIN_OBJECTS
 from hccepose.synth import SynthConfig, generate_split
 from hccepose.synth import generate as gen
+from hccepose.synth.objects import BUILTIN_OBJECTS
 
 
 def _profile(cfg: SynthConfig, repeats: int) -> dict:

@@ -10,7 +10,7 @@
 - ``loader_over_train``: loader samples/s (2 workers) / resnet34 training samples/s; > 1 means the loader keeps up.
 - ``adam_step_ms``: one Adam step of the lite network's parameters, PyTorch's per-tensor loop (the baseline)
   against the fused kernel that training uses, and the ``speedup``.
-- ``cpu_bf16``: on a CPU with native bfloat16 (``hccepose.train.cpu_has_fast_bf16``), the same network steps
+- ``cpu_bf16``: on a CPU with native bfloat16 (``hccepose.train.loop.cpu_has_fast_bf16``), the same network steps
   under bfloat16 autocast (what ``amp`` does in training there) and ``speedup`` over float32 in the same run.
 
 Usage: ``python benchmarks/train_speed.py [--batch-size 8] [--iterations 3] [--device cpu]
@@ -39,7 +39,7 @@ def bench_network(preset: str, batch_size: int, iterations: int, device_name: st
     import torch
 
     from hccepose.model import PRESETS, HierarchicalLoss, build_network
-    from hccepose.train import adam_optimizer, autocast_context
+    from hccepose.train.loop import adam_optimizer, autocast_context
 
     device = torch.device(device_name)
     cfg = PRESETS[preset]
@@ -110,12 +110,12 @@ def bench_adam(device_name: str, steps: int = 50) -> dict:
 
 def bench_loader(root: Path, workers: int, batch_size: int, batches: int) -> dict:
     import torch
+    from tiny import TINY_OBJ_ID
     from torch.utils.data import DataLoader
 
     from hccepose.bop import BopDataset
+    from hccepose.bop.models_dir import load_models_dir
     from hccepose.data import CropDataset, CropSettings, StepSampler, collect_instances, worker_init
-    from hccepose.data.tiny import TINY_OBJ_ID
-    from hccepose.mesh import load_models_dir
 
     torch.set_num_threads(1)
     ds = BopDataset(root)
@@ -151,7 +151,7 @@ def main() -> None:
         return
     import torch
 
-    from hccepose.train import cpu_has_fast_bf16
+    from hccepose.train.loop import cpu_has_fast_bf16
 
     def run_one(preset: str, cpu_amp: bool = False) -> dict:
         cmd = [sys.executable, __file__, "--one", preset, "--batch-size", str(args.batch_size),
@@ -170,7 +170,7 @@ def main() -> None:
             bf16 = run_one(preset, cpu_amp=True)
             bf16["speedup"] = round(bf16["samples_per_s"] / result["networks"][preset]["samples_per_s"], 2)
             result["cpu_bf16"][preset] = bf16
-    from hccepose.data.tiny import tiny_dataset
+    from tiny import tiny_dataset
 
     with tempfile.TemporaryDirectory() as tmp:
         root = tiny_dataset(Path(tmp) / "ds", {"train_pbr": 1}, images_per_scene=8, width=640, height=480,

@@ -1,4 +1,4 @@
-"""hccepose.codec: HCCE / HBCE / CCE encodings, numpy and torch."""
+"""hccepose.core.codec: HCCE / HBCE / CCE encodings, numpy and torch."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from hccepose import codec
-from hccepose.bop.models_info import ModelInfo
+from hccepose.core import codec
+from hccepose.core.model_info import ModelInfo
 
 
 def _coords(n: int = 2000, seed: int = 0) -> np.ndarray:

@@ -10,16 +10,16 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from tiny import TINY_OBJ_ID, tiny_dataset
 from torch.utils.data import DataLoader
 
-from hccepose import codec
 from hccepose.bop import BopDataset, read_rgb
+from hccepose.bop.models_dir import load_models_dir
 from hccepose.config import ConfigError, TrainConfig, load_config, save_config
+from hccepose.core import codec
+from hccepose.core.geometry import square_crop
 from hccepose.data import CropDataset, CropSettings, StepSampler, collect_instances, dzi_crop, warp_image
 from hccepose.data.augment import augment, blur_settings, build_augmentation, seed_ops
-from hccepose.data.tiny import TINY_OBJ_ID, tiny_dataset
-from hccepose.geometry import square_crop
-from hccepose.mesh import load_models_dir
 from hccepose.model import IMAGENET_MEAN, IMAGENET_STD
 
 SETTINGS = CropSettings(input_size=64, output_size=32)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from hccepose.bop import ContinuousSymmetry, ModelInfo
+from hccepose.core.geometry import rotation_about_axis, symmetry_transforms
 from hccepose.evaluate import matching, pose_errors
-from hccepose.geometry import rotation_about_axis, symmetry_transforms
 
 CUBE = np.array([[x, y, z] for x in (-50, 50) for y in (-50, 50) for z in (-50, 50)], dtype=float)
 R0 = rotation_about_axis([1.0, 2.0, 3.0], 0.7)

@@ -10,9 +10,9 @@ import pytest
 
 from hccepose.bop import BopDataset, Detection, PoseResult, mask_to_rle, save_detections, write_results_csv
 from hccepose.cli import main as cli_main
+from hccepose.core.geometry import rotation_about_axis
 from hccepose.evaluate.api import evaluate_results
 from hccepose.evaluate.runner import targets_from_gt
-from hccepose.geometry import rotation_about_axis
 from hccepose.synth import SynthConfig, generate_split
 
 

@@ -1,4 +1,4 @@
-"""hccepose.geometry: crop <-> image pixel mapping, symmetry expansion, label-pose canonicaliser."""
+"""hccepose.core.geometry: crop <-> image pixel mapping, symmetry expansion, label-pose canonicaliser."""
 
 from __future__ import annotations
 
@@ -6,8 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from hccepose.bop.models_info import ContinuousSymmetry, ModelInfo
-from hccepose.geometry import (
+from hccepose.core.geometry import (
     CropBox,
     canonical_label_pose,
     crop_affine,
@@ -19,6 +18,7 @@ from hccepose.geometry import (
     square_crop,
     symmetry_transforms,
 )
+from hccepose.core.model_info import ContinuousSymmetry, ModelInfo
 
 
 def _random_rotation(rng: np.random.Generator) -> np.ndarray:

@@ -8,12 +8,12 @@ import pytest
 import torch
 from stand_in import FixedLogits
 
-from hccepose import codec
-from hccepose.detect import BoxDetection
-from hccepose.geometry import crop_affine, crop_pixel_grid, rotation_about_axis, square_crop
-from hccepose.inference import Estimator, ObjectNetwork, crop_mask_to_image
-from hccepose.objects import builtin_object
+from hccepose.core import codec
+from hccepose.core.geometry import crop_affine, crop_pixel_grid, rotation_about_axis, square_crop
+from hccepose.detect.boxes import BoxDetection
+from hccepose.inference.estimator import Estimator, ObjectNetwork, crop_mask_to_image
 from hccepose.render import render_labels
+from hccepose.synth.objects import builtin_object
 
 K = np.array([[500.0, 0.0, 161.3], [0.0, 505.0, 119.7], [0.0, 0.0, 1.0]])
 R_GT = rotation_about_axis([0.3, -1.0, 0.4], 2.1)
@@ -113,7 +113,7 @@ def test_decode_levels_skip_the_noisy_fine_levels():
 
 
 def test_inlier_threshold_is_the_papers_2px_unless_output_pixels_are_wider():
-    from hccepose.geometry import CropBox
+    from hccepose.core.geometry import CropBox
 
     est = Estimator([])
     assert est.inlier_threshold(CropBox(100.0, 100.0, 150.0), 128) == 2.0  # 1.17 px per output pixel

@@ -20,19 +20,13 @@ from hccepose.bop import (
     write_scene_gt,
     write_scene_gt_info,
 )
-from hccepose.cli import main as cli_main
-from hccepose.geometry import CropBox, canonical_label_pose, crop_camera, crop_pixel_grid, rotation_about_axis
-from hccepose.mesh import Mesh, compute_model_info, write_models_dir
+from hccepose.bop.models_dir import write_models_dir
+from hccepose.core.geometry import CropBox, canonical_label_pose, crop_camera, crop_pixel_grid, rotation_about_axis
+from hccepose.mesh import Mesh, compute_model_info
 from hccepose.render import (
-    LabelFile,
-    full_image_label,
-    load_label_file,
     render_labels,
     render_object,
-    save_label_file,
 )
-from hccepose.render.labels import crop_window, label_file_is_complete
-from hccepose.render.labels_command import label_path
 
 K = np.array([[520.0, 0.0, 161.3], [0.0, 515.0, 119.6], [0.0, 0.0, 1.0]])
 W, H = 320, 240
@@ -165,39 +159,6 @@ def test_continuous_symmetry_any_angle_gives_the_same_labels_up_to_tessellation(
             assert np.median(err) < 0.02 and np.percentile(err, 95) < 0.1
 
 
-def test_label_file_round_trip_is_lossless(tmp_path):
-    mesh, info = cylinder()
-    R, t = pose(4)
-    label = full_image_label(mesh, info, K, R, t, W, H, obj_id=7, bbox_xywh=(100, 60, 20, 10))
-    R_l, t_l = canonical_label_pose(R, t, info)
-    ref = render_object(mesh, K, R, t, W, H, xyz_transform=label_frame(R, t, info))
-    x0, y0 = label.offset
-    assert label.maps.mask.shape[0] < H and label.maps.mask.shape[1] < W  # cropped
-    assert x0 <= 100 and y0 <= 60
-    path = tmp_path / "a" / "x.npz"
-    save_label_file(path, label)
-    assert label_file_is_complete(path) and not list(path.parent.glob("*.tmp"))
-    back = load_label_file(path)
-    assert back.obj_id == 7 and back.image_size == (W, H) and back.offset == label.offset
-    assert np.allclose(back.R, R_l) and np.allclose(back.t, t_l)
-    full = back.full()
-    assert np.array_equal(full.mask, ref.mask)
-    assert np.array_equal(full.front_xyz, ref.front_xyz) and np.array_equal(full.back_xyz, ref.back_xyz)
-    path.write_bytes(path.read_bytes()[:100])
-    assert not label_file_is_complete(path)
-    with pytest.raises(ValueError, match="x.npz"):
-        load_label_file(path)
-
-
-def test_crop_window_covers_box_and_mask():
-    mask = np.zeros((50, 60), bool)
-    mask[10:20, 30:40] = True
-    assert crop_window(mask) == (30, 10, 40, 20)
-    assert crop_window(mask, (25, 5, 10, 10)) == (25, 5, 40, 20)  # BOP box: w = x_max - x_min
-    assert crop_window(mask, (-5, -5, 100, 100)) == (0, 0, 60, 50)
-    assert crop_window(np.zeros((5, 5), bool)) == (0, 0, 0, 0)
-
-
 def test_render_labels_rejects_bad_input():
     mesh, info = box()
     R, t = pose(5)
@@ -230,27 +191,3 @@ def make_dataset(root: Path) -> list[tuple[int, int, int, int, np.ndarray, np.nd
     write_scene_gt(scene / "scene_gt.json", gts)
     write_scene_gt_info(scene / "scene_gt_info.json", gt_infos)
     return out
-
-
-def test_labels_command_writes_resumes_and_filters(tmp_path, capsys):
-    instances = make_dataset(tmp_path / "ds")
-    meshes = {1: cylinder(), 2: box()}
-    assert cli_main(["labels", str(tmp_path / "ds"), "--split", "train_pbr", "--workers", "2"]) == 0
-    out_dir = tmp_path / "ds" / "labels" / "train_pbr"
-    for scene_id, im_id, gt_id, obj_id, R, t in instances:
-        label: LabelFile = load_label_file(label_path(out_dir, scene_id, im_id, gt_id))
-        mesh, info = meshes[obj_id]
-        ref = render_object(mesh, K, R, t, W, H, xyz_transform=label_frame(R, t, info))
-        full = label.full()
-        assert label.obj_id == obj_id and ref.mask.sum() > 500
-        assert np.array_equal(full.mask, ref.mask) and np.array_equal(full.back_xyz, ref.back_xyz)
-    capsys.readouterr()
-    assert cli_main(["labels", str(tmp_path / "ds")]) == 0  # resumed: nothing left
-    assert "0 instances to render, 4 already cached" in capsys.readouterr().out
-    broken = label_path(out_dir, 0, 1, 0)
-    broken.write_bytes(b"not a zip")
-    assert cli_main(["labels", str(tmp_path / "ds"), "--obj-ids", "1", "--out", str(out_dir)]) == 0
-    assert "1 instances to render, 1 already cached" in capsys.readouterr().out
-    assert label_file_is_complete(broken)
-    assert cli_main(["labels", str(tmp_path / "missing")]) == 2
-    assert "dataset folder not found" in capsys.readouterr().err

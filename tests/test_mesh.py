@@ -10,6 +10,7 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
+from hccepose.bop.models_dir import load_models_dir, write_models_dir
 from hccepose.mesh import (
     Mesh,
     MeshError,
@@ -17,11 +18,9 @@ from hccepose.mesh import (
     compute_model_info,
     diameter,
     load_mesh,
-    load_models_dir,
     save_mesh,
     shift_symmetries,
     symmetry_error,
-    write_models_dir,
 )
 
 

@@ -1,4 +1,4 @@
-"""hccepose.objects: built-in meshes are closed, coloured, centred, LINEMOD-sized, and their models_info
+"""hccepose.synth.objects: built-in meshes are closed, coloured, centred, LINEMOD-sized, and their models_info
 symmetries are exact (vertices and colours map onto themselves); the asymmetric one has none. Also the
 ``hccepose models`` command."""
 
@@ -9,9 +9,10 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
+from hccepose.bop.models_dir import load_models_dir, write_models_dir
 from hccepose.cli import main
-from hccepose.mesh import compute_model_info, diameter, load_models_dir, shift_symmetries, write_models_dir
-from hccepose.objects import (
+from hccepose.mesh import compute_model_info, diameter, shift_symmetries
+from hccepose.synth.objects import (
     BUILTIN_OBJECTS,
     DEFAULT_OBJECT,
     box_mesh,
@@ -175,7 +176,7 @@ def test_models_command_writes_builtin_and_mesh_files(tmp_path, capsys):
 def test_bop_expansion_of_builtin_symmetries(objects):
     """With BOP's sampling (step 0.01: 315 rotations per continuous symmetry) every transform keeps each
     vertex on the surface of revolution (same radius and height, up to the flip) and the drill has one."""
-    from hccepose.geometry import symmetry_transforms
+    from hccepose.core.geometry import symmetry_transforms
 
     counts = {name: len(symmetry_transforms(info)) for name, (_, info) in objects.items()}
     assert counts == {"drill": 1, "block": 2, "cup": 315, "can": 630}

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from hccepose.geometry import crop_pixel_grid, project, square_crop
-from hccepose.pnp import (
+from hccepose.core.geometry import crop_pixel_grid, project, square_crop
+from hccepose.pnp.solver import (
     MAX_INTERIOR,
     MIN_SET,
     STRATEGIES,

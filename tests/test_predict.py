@@ -8,10 +8,10 @@ import logging
 import numpy as np
 import torch
 
-from hccepose import codec
 from hccepose.bop import BopDataset, load_detections, read_results_csv
-from hccepose.inference import Estimator, ObjectNetwork
-from hccepose.predict import predict_split
+from hccepose.core import codec
+from hccepose.inference.estimator import Estimator, ObjectNetwork
+from hccepose.inference.predict import predict_split
 from hccepose.synth import SynthConfig, generate_split
 
 

@@ -92,7 +92,7 @@ def test_readme_lists_every_subcommand():
 def test_readme_commands_run(tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
     from hccepose.mesh import save_mesh
-    from hccepose.objects import builtin_object
+    from hccepose.synth.objects import builtin_object
 
     save_mesh(builtin_object("drill")[0], tmp_path / "my_part.ply")  # the README's "my_part.ply"
     # the single-image example's inputs, from the test split the commands write

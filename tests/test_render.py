@@ -11,7 +11,7 @@ import pytest
 import trimesh
 from ray_reference import ray_triangle_hits
 
-from hccepose.geometry import rotation_about_axis
+from hccepose.core.geometry import rotation_about_axis
 from hccepose.mesh import Mesh
 from hccepose.render import Light, rasterise, render_object, render_rgb, render_scene, supersampled_camera
 from hccepose.render.shading import corner_normals

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from hccepose import cli, codec, report, viz
+from hccepose import cli
 from hccepose.bop import (
     CameraInfo,
     GTInfo,
@@ -24,10 +24,14 @@ from hccepose.bop import (
     write_scene_gt,
     write_scene_gt_info,
 )
+from hccepose.bop.models_dir import load_models_dir, write_models_dir
+from hccepose.core import codec
+from hccepose.core.geometry import rotation_about_axis, square_crop
 from hccepose.evaluate.api import evaluate_results, write_scores
-from hccepose.geometry import rotation_about_axis, square_crop
-from hccepose.mesh import Mesh, load_models_dir, write_models_dir
+from hccepose.mesh import Mesh
 from hccepose.render import render_labels, render_scene
+from hccepose.report import page as report
+from hccepose.report import viz
 
 W, H = 128, 96
 K = np.array([[140.0, 0.0, 64.0], [0.0, 140.0, 48.0], [0.0, 0.0, 1.0]])

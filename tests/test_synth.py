@@ -12,19 +12,13 @@ import pytest
 import trimesh
 
 from hccepose.bop import BopDataset, load_test_targets
+from hccepose.bop.models_dir import load_models_dir, write_models_dir
 from hccepose.cli import main as cli_main
-from hccepose.mesh import Mesh, load_models_dir, write_models_dir
+from hccepose.mesh import Mesh
 from hccepose.render import render_object
 from hccepose.synth import SynthConfig, SynthError, generate_split
 from hccepose.synth.annotate import annotate_image, box_of
-from hccepose.synth.scene import (
-    LayoutParams,
-    camera_plane,
-    look_at,
-    resting_poses,
-    sample_camera,
-    sample_layout,
-)
+from hccepose.synth.scene import LayoutParams, camera_plane, look_at, resting_poses, sample_camera, sample_layout
 from hccepose.synth.shapes import DISTRACTOR_SHAPES, box_mesh, distractor_mesh
 from hccepose.synth.textures import PROCEDURAL_KINDS, TextureSource, procedural_texture
 
@@ -295,7 +289,7 @@ _MESH_CACHE: dict = {}
 
 def ds_mesh(models: Path, obj_id: int) -> Mesh:
     if obj_id not in _MESH_CACHE:
-        from hccepose.mesh import load_models_dir
+        from hccepose.bop.models_dir import load_models_dir
 
         _MESH_CACHE.update(load_models_dir(models)[0])
     return _MESH_CACHE[obj_id]
@@ -403,7 +397,7 @@ def test_cli_writes_a_split_and_reports_bad_arguments(models, tmp_path, capsys):
 
 
 def test_builtin_objects(tmp_path):
-    objects = pytest.importorskip("hccepose.objects")
+    objects = pytest.importorskip("hccepose.synth.objects")
     name = sorted(objects.BUILTIN_OBJECTS)[0]
     s = generate_split(SynthConfig(out=tmp_path / "ds", objects=(name,), scenes=1, images_per_scene=1, width=W,
                                    height=H, distractors=1, supersample=1, progress=False))

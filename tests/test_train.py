@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 import torch
 from stand_in import FixedLogits
+from tiny import TINY_OBJ_ID, tiny_dataset
 
 from hccepose.bop import BopDataset
 from hccepose.config import TrainConfig
-from hccepose.data.tiny import TINY_OBJ_ID, tiny_dataset
 from hccepose.model import build_network
-from hccepose.train import build_datasets, evaluate_crops, load_checkpoint, load_object, network_config, train
+from hccepose.train.loop import build_datasets, evaluate_crops, load_checkpoint, load_object, network_config, train
 
 
 @pytest.fixture(scope="module")
@@ -201,7 +201,7 @@ def test_cli_lite_preset_with_the_cpu_schedule(root, tmp_path):
 
 
 def test_time_budget_progress_total():
-    from hccepose.train import _projected_total
+    from hccepose.train.loop import _projected_total
 
     cfg = TrainConfig(minutes=2.0, iterations=10_000)
     # 100 steps in the first 60 s of a 120 s budget: 100 more at this pace
@@ -211,7 +211,7 @@ def test_time_budget_progress_total():
 
 
 def test_lr_schedule_warms_up_then_follows_the_cosine_to_its_floor():
-    from hccepose.train import lr_factor
+    from hccepose.train.loop import lr_factor
 
     cfg = TrainConfig(lr_schedule="cosine", warmup_steps=10, lr_final_factor=0.1, iterations=100)
     assert lr_factor(cfg, 0, 0.0) == pytest.approx(0.1)  # warm-up: (step + 1) / 10
@@ -232,7 +232,7 @@ def test_cosine_run_logs_the_decaying_rate(root, tmp_path):
 
 def test_decode_levels_stop_where_the_codes_turn_to_noise(root):
     """A stand-in network with the sample's exact codes at levels 1-3 and noise at 4-8: decode 3 levels."""
-    from hccepose.train import select_decode_levels
+    from hccepose.train.loop import select_decode_levels
 
     cfg = _cfg(root, "unused", augment=False, dzi=False)
     ds = BopDataset(root)

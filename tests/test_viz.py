@@ -1,15 +1,16 @@
-"""hccepose.viz: overlays land on the silhouette boundary and the projected box, strips hold the codec's codes."""
+"""hccepose.report.viz: overlays land on the silhouette boundary and the projected box, strips hold the codes."""
 
 import cv2
 import numpy as np
 import pytest
 import trimesh
 
-from hccepose import codec, viz
 from hccepose.bop import ModelInfo
-from hccepose.geometry import project, rotation_about_axis
+from hccepose.core import codec
+from hccepose.core.geometry import project, rotation_about_axis
 from hccepose.mesh import Mesh
 from hccepose.render import render_object
+from hccepose.report import viz
 
 W, H = 128, 96
 K = np.array([[150.0, 0.0, 63.5], [0.0, 150.0, 47.0], [0.0, 0.0, 1.0]])

@@ -87,7 +87,7 @@ class TrainConfig:
     val_scenes: list[int] = field(default_factory=list)
     val_interval: int = 1000
     val_max_instances: int = 64
-    val_pnp: bool = True  # ADD(-S) through hccepose.pnp.solve_pose
+    val_pnp: bool = True  # ADD(-S) through hccepose.pnp.solver.solve_pose
     # logs and checkpoints
     log_interval: int = 10
     checkpoint_interval: int = 500

@@ -10,7 +10,6 @@ The dataset and the checkpoint are cached (keyed by the settings that made them)
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import resource
@@ -60,7 +59,7 @@ class DemoConfig:
 
 
 def default_object() -> str:
-    from hccepose.objects import DEFAULT_OBJECT
+    from hccepose.synth.objects import DEFAULT_OBJECT
 
     return DEFAULT_OBJECT
 
@@ -103,7 +102,7 @@ def build_dataset(cfg: DemoConfig, obj: str, dataset: Path) -> dict:
 def train_network(cfg: DemoConfig, dataset: Path, run_dir: Path) -> dict:
     """The CPU preset on the train split; reused when a finished run with the same settings exists."""
     from hccepose.config import TrainConfig
-    from hccepose.train import train
+    from hccepose.train.loop import train
 
     settings = {"preset": cfg.preset, "levels": cfg.levels, "lr": cfg.lr, "lr_schedule": cfg.lr_schedule,
                 "warmup_steps": cfg.warmup_steps, "code_mask": cfg.code_mask, "batch_size": cfg.batch_size,
@@ -130,8 +129,8 @@ def train_network(cfg: DemoConfig, dataset: Path, run_dir: Path) -> dict:
 def run_demo(cfg: DemoConfig) -> dict:
     """Run the four stages; returns a summary with the scores and where everything is."""
     from hccepose.evaluate.api import evaluate_results, write_scores
-    from hccepose.predict import predict_split
-    from hccepose.report import write_report
+    from hccepose.inference.predict import predict_split
+    from hccepose.report.page import write_report
 
     out = Path(cfg.out)
     if cfg.fresh and out.exists():
@@ -188,31 +187,3 @@ def _print_summary(scores: dict, summary: dict) -> None:
           f"segmentation AP {f(s.get('AP'))}")
     print(f"report: {summary['report']}  scores: {summary['scores']}  times (s): {summary['times']}")
 
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    d = DemoConfig()
-    parser.add_argument("--out", default=d.out, help=f"output folder (default ./{d.out})")
-    parser.add_argument("--object", help="built-in object name (default: the asymmetric demo object)")
-    parser.add_argument("--minutes", type=float, default=d.minutes, help="training budget in minutes")
-    parser.add_argument("--fresh", action="store_true", help="rebuild the dataset and retrain")
-    parser.add_argument("--device", default=d.device, help="cpu or cuda")
-    parser.add_argument("--seed", type=int, default=d.seed)
-    parser.add_argument("--workers", type=int, default=d.workers, help="processes for synthesis")
-    parser.add_argument("--loader-workers", type=int, default=d.loader_workers,
-                        help="data-loading processes while training (0: in the training process)")
-    size = parser.add_argument_group("dataset size (defaults fit the 15-minute budget)")
-    for name in ("train_scenes", "test_scenes", "images_per_scene", "test_images_per_scene", "width", "height",
-                 "batch_size"):
-        size.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(d, name))
-
-
-def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    cfg = DemoConfig(out=args.out, object=args.object, minutes=args.minutes, fresh=args.fresh, device=args.device,
-                     seed=args.seed, workers=args.workers, loader_workers=args.loader_workers,
-                     train_scenes=args.train_scenes, test_scenes=args.test_scenes,
-                     images_per_scene=args.images_per_scene,
-                     test_images_per_scene=args.test_images_per_scene, width=args.width, height=args.height,
-                     batch_size=args.batch_size)
-    run_demo(cfg)
-    return 0

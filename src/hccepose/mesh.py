@@ -5,7 +5,6 @@ folders."""
 from __future__ import annotations
 
 import logging
-import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -13,12 +12,11 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-from hccepose.bop.models_info import ContinuousSymmetry, ModelInfo
+from hccepose.core.model_info import ContinuousSymmetry, ModelInfo
 
 log = logging.getLogger(__name__)
 
 MESH_EXTENSIONS = (".ply", ".obj", ".stl")
-MODEL_FILE_RE = re.compile(r"^obj_(\d+)\.(ply|obj|stl)$", re.IGNORECASE)
 
 
 class MeshError(ValueError):
@@ -351,77 +349,3 @@ def shift_symmetries(symmetries_discrete: Iterable = (), symmetries_continuous: 
         cont.append(ContinuousSymmetry(axis=sym.axis, offset=p))
     return disc, cont
 
-
-# ------------------------------------------------------------------------------------ models/ folders
-
-
-def model_filename(obj_id: int) -> str:
-    """BOP model file name of an object id: ``obj_000001.ply``."""
-    return f"obj_{int(obj_id):06d}.ply"
-
-
-def write_models_dir(out_dir: str | Path, meshes: Mapping[int, Mesh], infos: Mapping[int, ModelInfo] | None = None,
-                     binary: bool = True) -> Path:
-    """Write a BOP ``models/`` folder: ``obj_{id:06d}.ply`` per mesh and ``models_info.json`` (computed from
-    the meshes, without symmetries, when ``infos`` is None). Returns the path of models_info.json."""
-    from hccepose.bop import save_models_info
-
-    out_dir = Path(out_dir)
-    if not meshes:
-        raise ValueError(f"write_models_dir({out_dir}): no meshes given")
-    if infos is None:
-        infos = {obj_id: compute_model_info(m) for obj_id, m in meshes.items()}
-    missing = sorted(set(meshes) - set(infos))
-    if missing:
-        raise ValueError(f"write_models_dir({out_dir}): infos has no entry for object ids {missing}")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    for obj_id, m in sorted(meshes.items()):
-        save_mesh(m, out_dir / model_filename(obj_id), binary=binary)
-    info_path = out_dir / "models_info.json"
-    save_models_info(info_path, {int(i): infos[i] for i in sorted(meshes)})
-    return info_path
-
-
-def find_model_files(models_dir: str | Path) -> dict[int, Path]:
-    """``obj_XXXXXX.{ply,obj,stl}`` files of a folder by object id (PLY preferred when several exist)."""
-    found: dict[int, Path] = {}
-    for f in sorted(Path(models_dir).iterdir()):
-        match = MODEL_FILE_RE.match(f.name)
-        if match and f.is_file():
-            obj_id = int(match.group(1))
-            if obj_id not in found or f.suffix.lower() == ".ply":
-                found[obj_id] = f
-    return found
-
-
-def load_models_dir(models_dir: str | Path) -> tuple[dict[int, Mesh], dict[int, ModelInfo]]:
-    """Read a BOP ``models/`` folder: meshes and models_info by object id. Without models_info.json the
-    infos are computed from the meshes (no symmetries; a warning is logged); an object listed in
-    models_info.json without a model file is an error naming the id."""
-    from hccepose.bop import load_models_info
-
-    models_dir = Path(models_dir)
-    if not models_dir.is_dir():
-        raise FileNotFoundError(f"models folder not found: {models_dir}")
-    files = find_model_files(models_dir)
-    info_path = models_dir / "models_info.json"
-    if info_path.is_file():
-        infos = dict(load_models_info(info_path))
-        missing = sorted(set(infos) - set(files))
-        if missing:
-            raise MeshError(f"{info_path}: object id(s) {missing} have no model file in {models_dir} "
-                            f"(expected e.g. {model_filename(missing[0])})")
-    else:
-        if not files:
-            raise MeshError(f"{models_dir}: no models_info.json and no obj_XXXXXX.ply model files")
-        log.warning("%s: no models_info.json; computing diameters and boxes from the meshes (no symmetries)",
-                    models_dir)
-        infos = {}
-    meshes = {obj_id: load_mesh(f) for obj_id, f in sorted(files.items())}
-    extra = sorted(set(meshes) - set(infos))
-    if extra and infos:
-        log.warning("%s: objects %s are not in models_info.json; computing their info (no symmetries)",
-                    models_dir, extra)
-    for obj_id in extra:
-        infos[obj_id] = compute_model_info(meshes[obj_id])
-    return meshes, {i: infos[i] for i in sorted(infos)}

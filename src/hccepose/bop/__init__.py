@@ -4,7 +4,7 @@ from hccepose.bop.dataset import BopDataset, BopScene, BopSplit, InstanceRef, im
 from hccepose.bop.detections import Detection, load_detections, mask_to_rle, rle_to_mask, save_detections
 from hccepose.bop.errors import BopFormatError
 from hccepose.bop.images import read_depth, read_mask, read_rgb, write_depth, write_mask, write_rgb
-from hccepose.bop.models_info import ContinuousSymmetry, ModelInfo, load_models_info, save_models_info
+from hccepose.bop.models_info import load_models_info, save_models_info
 from hccepose.bop.results import (
     PoseResult,
     parse_results_filename,
@@ -26,6 +26,7 @@ from hccepose.bop.scene_files import (
     write_scene_gt_info,
 )
 from hccepose.bop.targets import TestTarget, load_test_targets, save_test_targets
+from hccepose.core.model_info import ContinuousSymmetry, ModelInfo
 
 __all__ = [
     "BopDataset", "BopFormatError", "BopScene", "BopSplit", "CameraInfo", "ContinuousSymmetry", "Detection",

@@ -17,7 +17,7 @@ import numpy as np
 from hccepose.bop import images
 from hccepose.bop._util import as_float, as_int, get_field, int_key, read_json, require_dict, require_list
 from hccepose.bop.errors import BopFormatError
-from hccepose.bop.models_info import ModelInfo, load_models_info
+from hccepose.bop.models_info import load_models_info
 from hccepose.bop.scene_files import (
     CameraInfo,
     GTInfo,
@@ -28,6 +28,7 @@ from hccepose.bop.scene_files import (
     parse_gt_list,
 )
 from hccepose.bop.targets import TestTarget, load_test_targets
+from hccepose.core.model_info import ModelInfo
 
 RGB_DIRS = ("rgb", "gray")
 RGB_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff")

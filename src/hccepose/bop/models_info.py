@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from hccepose.bop._util import (
-    ArrayRecord,
-    array_field,
     as_float,
     as_floats,
     check_finite,
@@ -22,48 +19,9 @@ from hccepose.bop._util import (
     write_json,
 )
 from hccepose.bop.errors import BopFormatError
+from hccepose.core.model_info import ContinuousSymmetry, ModelInfo
 
 _AXES = ("x", "y", "z")
-
-
-@dataclass(frozen=True, eq=False)
-class ContinuousSymmetry(ArrayRecord):
-    """Rotational symmetry about ``axis`` through ``offset`` (mm), as in BOP's ``symmetries_continuous``."""
-
-    axis: np.ndarray
-    offset: np.ndarray
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "axis", array_field(self.axis, (3,), "ContinuousSymmetry.axis"))
-        object.__setattr__(self, "offset", array_field(self.offset, (3,), "ContinuousSymmetry.offset"))
-
-
-@dataclass(eq=False)
-class ModelInfo(ArrayRecord):
-    """One entry of models_info.json. ``min_xyz``/``size_xyz`` give the bounding box used to normalise
-    object coordinates to [0, 1]; discrete symmetries are 4x4 matrices with the translation in mm."""
-
-    diameter: float
-    min_xyz: np.ndarray
-    size_xyz: np.ndarray
-    symmetries_discrete: list[np.ndarray] = field(default_factory=list)
-    symmetries_continuous: list[ContinuousSymmetry] = field(default_factory=list)
-
-    def __post_init__(self) -> None:
-        self.diameter = float(self.diameter)
-        self.min_xyz = array_field(self.min_xyz, (3,), "ModelInfo.min_xyz")
-        self.size_xyz = array_field(self.size_xyz, (3,), "ModelInfo.size_xyz")
-        self.symmetries_discrete = [
-            array_field(s, (4, 4), f"ModelInfo.symmetries_discrete[{i}]")
-            for i, s in enumerate(self.symmetries_discrete)
-        ]
-        self.symmetries_continuous = [
-            s if isinstance(s, ContinuousSymmetry) else ContinuousSymmetry(**s) for s in self.symmetries_continuous
-        ]
-
-    @property
-    def is_symmetric(self) -> bool:
-        return bool(self.symmetries_discrete or self.symmetries_continuous)
 
 
 def _parse_model_info(entry: object, where: str) -> ModelInfo:

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hccepose.bop._util import ArrayRecord, array_field
 from hccepose.bop.errors import BopFormatError
+from hccepose.core.records import ArrayRecord, array_field
 
 HEADER = "scene_id,im_id,obj_id,score,R,t,time"
 _COLUMNS = HEADER.split(",")

@@ -9,8 +9,6 @@ from typing import Any
 import numpy as np
 
 from hccepose.bop._util import (
-    ArrayRecord,
-    array_field,
     as_float,
     as_floats,
     as_int,
@@ -25,6 +23,7 @@ from hccepose.bop._util import (
     write_json,
 )
 from hccepose.bop.errors import BopFormatError
+from hccepose.core.records import ArrayRecord, array_field
 
 
 @dataclass(eq=False)

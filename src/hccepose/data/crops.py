@@ -1,7 +1,7 @@
 """Training crops: the square 1.5x box with dynamic zoom-in (DZI) jitter, and warping images and masks into it.
 
-The crop <-> image mapping is :func:`hccepose.geometry.crop_affine` (written once there); this module only
-chooses the :class:`~hccepose.geometry.CropBox` and resamples with OpenCV.
+The crop <-> image mapping is :func:`hccepose.core.geometry.crop_affine` (written once there); this module only
+chooses the :class:`~hccepose.core.geometry.CropBox` and resamples with OpenCV.
 
 DZI (after GDR-Net): the box centre moves by ``U(-shift, shift) * (w, h)`` and its size is scaled by
 ``U(scale_lo, scale_hi)`` before the square ``crop_scale * max(w, h)`` window is taken.
@@ -12,13 +12,13 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from hccepose.geometry import CropBox, box_centre, crop_affine, square_crop
+from hccepose.core.geometry import CropBox, box_centre, crop_affine, square_crop
 
 
 def dzi_crop(box_xywh, rng: np.random.Generator | None, crop_scale: float = 1.5, shift: float = 0.25,
              scale_range: tuple[float, float] = (0.75, 1.25)) -> CropBox:
     """The square training crop around a BOP box [x, y, w, h]; ``rng=None`` gives the un-jittered
-    :func:`~hccepose.geometry.square_crop`."""
+    :func:`~hccepose.core.geometry.square_crop`."""
     if rng is None:
         return square_crop(box_xywh, scale=crop_scale)
     box = square_crop(box_xywh, scale=crop_scale)  # validates the box

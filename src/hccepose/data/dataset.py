@@ -34,11 +34,11 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from hccepose import codec
 from hccepose.bop.errors import BopFormatError
 from hccepose.bop.images import read_mask, read_rgb
-from hccepose.bop.models_info import ModelInfo
 from hccepose.config import TrainConfig
+from hccepose.core import codec
+from hccepose.core.model_info import ModelInfo
 from hccepose.data.augment import augment, build_augmentation
 from hccepose.data.crops import dzi_crop, warp_image, warp_mask
 from hccepose.data.instances import TrainInstance

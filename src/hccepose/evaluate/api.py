@@ -8,10 +8,10 @@ import time
 from pathlib import Path
 
 from hccepose.bop import BopDataset, load_detections, load_test_targets, read_results_csv
+from hccepose.bop.models_dir import load_models_dir
 from hccepose.evaluate.coords import coordinate_accuracy
 from hccepose.evaluate.runner import compute_target_errors, default_targets, per_estimate_records, pose_scores
 from hccepose.evaluate.segmentation import segmentation_ap
-from hccepose.mesh import load_models_dir
 
 
 def evaluate_results(

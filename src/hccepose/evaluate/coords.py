@@ -7,65 +7,16 @@ are rendered at the same crop under the symmetry-canonical label pose, the frame
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from hccepose.bop import BopDataset
-from hccepose.geometry import CropBox
+from hccepose.bop.coordinate_maps import load_coordinate_maps
 from hccepose.mesh import Mesh
 from hccepose.render import render_labels
 
 THRESHOLDS_PERCENT = (2, 5, 10)
-
-
-@dataclass
-class CoordinateMaps:
-    """One estimate's decoded maps in its crop (object frame, mm) and where the crop lies in the image."""
-
-    scene_id: int
-    im_id: int
-    obj_id: int
-    mask: np.ndarray
-    front_xyz: np.ndarray
-    back_xyz: np.ndarray
-    crop: CropBox
-    K: np.ndarray
-
-
-def coordinate_maps_name(scene_id: int, im_id: int, obj_id: int, index: int) -> str:
-    return f"{scene_id:06d}_{im_id:06d}_{obj_id:06d}_{index:02d}.npz"
-
-
-def save_coordinate_maps(path: Path, maps: CoordinateMaps, codes: np.ndarray | None = None) -> Path:
-    """Write one estimate's maps (and, optionally, its predicted codes [2C, h, w] as float16) to ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    extra = {} if codes is None else {"codes": np.asarray(codes, dtype=np.float16)}
-    np.savez_compressed(
-        path,
-        ids=np.array([maps.scene_id, maps.im_id, maps.obj_id]),
-        mask=maps.mask.astype(bool),
-        front_xyz=maps.front_xyz.astype(np.float32),
-        back_xyz=maps.back_xyz.astype(np.float32),
-        crop=np.array([maps.crop.cx, maps.crop.cy, maps.crop.side]),
-        K=np.asarray(maps.K, dtype=np.float64),
-        **extra,
-    )
-    return path
-
-
-def load_coordinate_maps(path: Path) -> CoordinateMaps:
-    try:
-        with np.load(path) as data:
-            scene_id, im_id, obj_id = (int(v) for v in data["ids"])
-            return CoordinateMaps(
-                scene_id, im_id, obj_id, data["mask"], data["front_xyz"], data["back_xyz"],
-                CropBox(*(float(v) for v in data["crop"])), data["K"],
-            )
-    except (OSError, KeyError, ValueError) as exc:
-        raise ValueError(f"{path}: not a coordinate-maps file ({exc})") from exc
 
 
 def coordinate_accuracy(

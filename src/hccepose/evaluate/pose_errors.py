@@ -1,7 +1,7 @@
 """Pose error functions, as the BOP toolkit defines them (our own implementation).
 
 All poses map model to camera (mm); ``points`` are model vertices (N, 3); ``symmetries`` is the list of
-(R_s, t_s) from :func:`hccepose.geometry.symmetry_transforms` (identity included).
+(R_s, t_s) from :func:`hccepose.core.geometry.symmetry_transforms` (identity included).
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from hccepose.geometry import transform_points
+from hccepose.core.geometry import transform_points
 
 Pose = tuple[np.ndarray, np.ndarray]
 Symmetries = Sequence[tuple[np.ndarray, np.ndarray]]

@@ -11,9 +11,10 @@ import numpy as np
 from tqdm import tqdm
 
 from hccepose.bop import BopDataset, PoseResult, TestTarget, load_test_targets
+from hccepose.bop.models_dir import load_models_dir
+from hccepose.core.geometry import symmetry_transforms
 from hccepose.evaluate import matching, pose_errors
-from hccepose.geometry import symmetry_transforms
-from hccepose.mesh import Mesh, load_models_dir
+from hccepose.mesh import Mesh
 from hccepose.render import render_object
 
 log = logging.getLogger(__name__)

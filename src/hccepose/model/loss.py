@@ -29,7 +29,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from hccepose import codec
+from hccepose.core import codec
 
 WEIGHTINGS = ("h0", "h1", "h3")
 CODE_MASKS = ("predicted", "gt")

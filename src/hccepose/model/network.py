@@ -29,7 +29,7 @@ import torch.nn.functional as F
 import torchvision
 from torch import nn
 
-from hccepose import codec
+from hccepose.core import codec
 
 log = logging.getLogger(__name__)
 

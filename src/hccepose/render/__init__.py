@@ -4,23 +4,18 @@ coordinates, depth, masks, shaded RGB and training labels. See :mod:`hccepose.re
 convention (pixel (i, j) sampled at image point (i, j)) and the near-plane rule (triangles skipped)."""
 
 from hccepose.render.labels import (
-    LabelFile,
     LabelMaps,
-    full_image_label,
-    label_file_is_complete,
     label_pose,
     label_transform,
-    load_label_file,
     render_labels,
-    save_label_file,
 )
 from hccepose.render.maps import ObjectRender, SceneRender, render_object, render_scene
 from hccepose.render.raster import NEAR_MM, VisibilityBuffer, rasterise
 from hccepose.render.shading import Light, default_lights, random_lights, render_rgb, supersampled_camera
 
 __all__ = [
-    "NEAR_MM", "LabelFile", "LabelMaps", "Light", "ObjectRender", "SceneRender", "VisibilityBuffer",
-    "default_lights", "full_image_label", "label_file_is_complete", "label_pose", "label_transform",
-    "load_label_file", "random_lights", "rasterise", "render_labels", "render_object", "render_rgb",
-    "render_scene", "save_label_file", "supersampled_camera",
+    "NEAR_MM", "LabelMaps", "Light", "ObjectRender", "SceneRender", "VisibilityBuffer",
+    "default_lights", "label_pose", "label_transform",
+    "random_lights", "rasterise", "render_labels", "render_object", "render_rgb",
+    "render_scene", "supersampled_camera",
 ]

@@ -38,7 +38,8 @@ from hccepose.bop import (
     write_scene_gt_info,
 )
 from hccepose.bop.images import DEPTH_MAX
-from hccepose.mesh import Mesh, load_models_dir, write_models_dir
+from hccepose.bop.models_dir import load_models_dir, write_models_dir
+from hccepose.mesh import Mesh
 from hccepose.render import render_rgb
 from hccepose.synth.annotate import ImageAnnotation, annotate_image, projected_window
 from hccepose.synth.scene import (
@@ -181,7 +182,7 @@ def load_objects(cfg: SynthConfig) -> tuple[dict[int, Mesh], dict[int, ModelInfo
         meshes, infos = load_models_dir(models_dir)
         where = f"--models {models_dir}"
     else:
-        from hccepose.objects import BUILTIN_OBJECTS, builtin_object
+        from hccepose.synth.objects import BUILTIN_OBJECTS, builtin_object
 
         meshes, infos = {}, {}
         for k, name in enumerate(cfg.objects, start=1):

@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"hccepose train: {e}", file=sys.stderr)
         return 2
-    from hccepose.train import train
+    from hccepose.train.loop import train
 
     try:
         result = train(cfg, resume=bool(args.resume))

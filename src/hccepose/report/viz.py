@@ -18,8 +18,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hccepose import codec
-from hccepose.geometry import project
+from hccepose.core import codec
+from hccepose.core.geometry import project
 from hccepose.mesh import Mesh
 from hccepose.render import render_object
 

@@ -179,7 +179,7 @@ def decode(codes: Any, scheme: str = "hcce", levels: int = 8, subbin: bool | Non
     continuous value of level L instead of returning the bin centre. hbce codes carry no sub-bin information
     and always decode to bin centres; cce decodes to the clipped code.
     ``use_levels`` (hcce/hbce; ``None`` = all): decode from the first ``use_levels`` levels only, ignoring the
-    finer ones (for a network whose fine levels are still noise: see ``hccepose.train.select_decode_levels``).
+    finer ones (for a network whose fine levels are still noise: see ``hccepose.train.loop.select_decode_levels``).
     """
     _check_scheme(scheme, levels)
     ops = _Ops(codes)

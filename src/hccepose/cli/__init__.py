@@ -11,14 +11,13 @@ import sys
 
 # subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "synth": ("hccepose.synth.command", "write a synthetic BOP dataset from meshes or built-in objects"),
-    "labels": ("hccepose.render.labels_command", "render and cache front/back coordinate labels of a split"),
-    "models": ("hccepose.mesh_command", "write a BOP models/ folder (with models_info.json) from meshes"),
-    "train": ("hccepose.train_command", "train one network for one object"),
-    "predict": ("hccepose.predict_command", "estimate poses on a split or an image; BOP results CSV"),
-    "eval": ("hccepose.evaluate.command", "score a results CSV: BOP19 AR, ADD(-S), coordinates, segmentation"),
-    "report": ("hccepose.report", "write an HTML report for a run directory"),
-    "demo": ("hccepose.demo", "the whole pipeline on a built-in object: synth, train, predict, eval, report"),
+    "synth": ("hccepose.cli.synth", "write a synthetic BOP dataset from meshes or built-in objects"),
+    "models": ("hccepose.cli.models", "write a BOP models/ folder (with models_info.json) from meshes"),
+    "train": ("hccepose.cli.train", "train one network for one object"),
+    "predict": ("hccepose.cli.predict", "estimate poses on a split or an image; BOP results CSV"),
+    "eval": ("hccepose.cli.evaluate", "score a results CSV: BOP19 AR, ADD(-S), coordinates, segmentation"),
+    "report": ("hccepose.cli.report", "write an HTML report for a prediction folder"),
+    "demo": ("hccepose.cli.demo", "the whole pipeline on a built-in object: synth, train, predict, eval, report"),
 }
 
 

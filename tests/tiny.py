@@ -10,7 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hccepose.mesh import Mesh, write_models_dir
+from hccepose.bop.models_dir import write_models_dir
+from hccepose.mesh import Mesh
 
 TINY_OBJ_ID = 1
 

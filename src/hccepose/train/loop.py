@@ -15,7 +15,7 @@ gloo on CPUs). ``cfg.batch_size`` is per process.
 - ``resume=True`` continues from ``RUN_DIR/last.pt``; on a CPU with a fixed seed the result is bit-for-bit
   that of an uninterrupted run.
 - Validation every ``val_interval`` steps on a held-out split or held-out scenes: mask IoU, bit accuracy,
-  coordinate accuracy at 2/5/10 % of the diameter and ADD(-S) (0.1 d) through :func:`hccepose.pnp.solve_pose`.
+  coordinate accuracy at 2/5/10 % of the diameter and ADD(-S) (0.1 d) through :func:`hccepose.pnp.solver.solve_pose`.
   The score (ADD(-S) recall, else mean 5 % coordinate accuracy; ties go to the 5 % coordinate accuracy, then
   the loss) picks ``best.pt``.
 - Logs: a tqdm bar (ETA, loss), ``metrics.jsonl`` (one JSON object per log line, ``"kind": "train"|"val"``)
@@ -47,13 +47,14 @@ import torch.distributed as dist
 from torch import nn
 from torch.utils.data import DataLoader
 
-from hccepose import codec
 from hccepose.bop import BopDataset
-from hccepose.bop.models_info import ModelInfo
+from hccepose.bop.models_dir import load_models_dir
 from hccepose.config import TrainConfig
+from hccepose.core import codec
+from hccepose.core.geometry import CropBox, crop_pixel_grid
+from hccepose.core.model_info import ModelInfo
 from hccepose.data import CropDataset, CropSettings, StepSampler, collect_instances, worker_init
-from hccepose.geometry import CropBox, crop_pixel_grid
-from hccepose.mesh import Mesh, load_models_dir
+from hccepose.mesh import Mesh
 from hccepose.model import HierarchicalLoss, NetworkConfig, build_network, split_output
 from hccepose.model.network import PRESETS
 
@@ -287,7 +288,7 @@ def evaluate_crops(model: nn.Module, dataset: CropDataset, loss_fn: Hierarchical
     """Metrics of ``model`` on every sample of ``dataset`` (epoch 0): loss, mask IoU (predicted vs GT visible
     mask), bit accuracy (on GT silhouette pixels), front/back coordinate accuracy at 2/5/10 % of the diameter
     (on predicted-mask AND silhouette pixels) and, with ``pnp``, ADD(-S) recall at 0.1 d through
-    :func:`hccepose.pnp.solve_pose` on the crop's pixel grid."""
+    :func:`hccepose.pnp.solver.solve_pose` on the crop's pixel grid."""
     was_training = model.training
     model.eval()
     if loss_fn is not None:
@@ -299,7 +300,7 @@ def evaluate_crops(model: nn.Module, dataset: CropDataset, loss_fn: Hierarchical
     if pnp:
         try:
             from hccepose.evaluate.pose_errors import add, adi
-            from hccepose.pnp import solve_pose
+            from hccepose.pnp.solver import solve_pose
             add_fn = adi if info.is_symmetric else add
         except ImportError as e:  # pnp not available: the other metrics still run
             log.warning("validation without ADD(-S): %s", e)

@@ -6,7 +6,7 @@ import argparse
 
 import numpy as np
 
-from hccepose.predict import load_boxes_file, predict_image, predict_split
+from hccepose.inference.predict import load_boxes_file, predict_image, predict_split
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -11,13 +11,11 @@ the timings per stage. A missing optional input leaves its section out with a no
 
 from __future__ import annotations
 
-import argparse
 import datetime
 import html
 import json
 import logging
 import math
-import sys
 import zipfile
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -26,11 +24,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hccepose import viz
 from hccepose.bop import BopDataset, ModelInfo
+from hccepose.bop.models_dir import find_model_files
+from hccepose.core.geometry import CropBox, crop_affine, crop_camera, project
 from hccepose.evaluate.api import estimates_path
-from hccepose.geometry import CropBox, crop_affine, crop_camera, project
-from hccepose.mesh import compute_model_info, find_model_files, load_mesh
+from hccepose.mesh import compute_model_info, load_mesh
+from hccepose.report import viz
 
 log = logging.getLogger(__name__)
 
@@ -623,23 +622,3 @@ def write_report(pred_dir: str | Path, scores_path: str | Path | None = None, da
     index.write_text(page, encoding="utf-8")
     return index
 
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("pred_dir", metavar="PRED_DIR", help="folder written by `hccepose predict --out`")
-    parser.add_argument("--scores", help="scores JSON from `hccepose eval` (default: PRED_DIR/scores.json, "
-                                         "else PRED_DIR/../scores.json)")
-    parser.add_argument("--dataset", help="BOP dataset folder (default: from PRED_DIR/run.json)")
-    parser.add_argument("--split", help="split folder name (default: from PRED_DIR/run.json)")
-    parser.add_argument("--out", help="output folder (default: PRED_DIR/report)")
-    parser.add_argument("--samples", type=int, default=6, help="best + worst estimates to show (default: 6)")
-
-
-def run(args: argparse.Namespace) -> int:
-    try:
-        index = write_report(args.pred_dir, scores_path=args.scores, dataset=args.dataset, split=args.split,
-                             out_dir=args.out, samples=args.samples)
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"hccepose report: error: {exc}", file=sys.stderr)
-        return 2
-    print(f"report written to {index}")
-    return 0

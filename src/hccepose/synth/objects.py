@@ -17,8 +17,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from hccepose.bop.models_info import ModelInfo
-from hccepose.geometry import rotation_about_axis
+from hccepose.core.geometry import rotation_about_axis
+from hccepose.core.model_info import ModelInfo
 from hccepose.mesh import Mesh, centred, compute_model_info, shift_symmetries
 
 DEFAULT_OBJECT = "drill"

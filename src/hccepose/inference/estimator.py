@@ -24,14 +24,14 @@ import cv2
 import numpy as np
 import torch
 
-from hccepose import codec
 from hccepose.bop import ModelInfo
+from hccepose.core import codec
+from hccepose.core.geometry import CropBox, crop_affine, crop_pixel_grid
 from hccepose.data.crops import dzi_crop, warp_image
-from hccepose.detect import BoxDetection
-from hccepose.geometry import CropBox, crop_affine, crop_pixel_grid
+from hccepose.detect.boxes import BoxDetection
 from hccepose.model.network import normalise_images, split_output
-from hccepose.pnp import solve_pose
-from hccepose.train import load_checkpoint
+from hccepose.pnp.solver import solve_pose
+from hccepose.train.loop import load_checkpoint
 
 STAGES = ("crop", "network", "decode", "pnp")
 

@@ -9,16 +9,15 @@ import sys
 from pathlib import Path
 
 from hccepose.bop import BopFormatError, ModelInfo, load_models_info
+from hccepose.bop.models_dir import MODEL_FILE_RE, write_models_dir
 from hccepose.mesh import (
     MESH_EXTENSIONS,
-    MODEL_FILE_RE,
     Mesh,
     MeshError,
     centred,
     compute_model_info,
     load_mesh,
     shift_symmetries,
-    write_models_dir,
 )
 
 log = logging.getLogger(__name__)
@@ -78,7 +77,7 @@ def _source_info(f: Path, cache: dict[Path, dict[int, ModelInfo]]) -> ModelInfo 
 
 
 def list_builtin() -> str:
-    from hccepose.objects import BUILTIN_OBJECTS, DEFAULT_OBJECT, builtin_object, describe
+    from hccepose.synth.objects import BUILTIN_OBJECTS, DEFAULT_OBJECT, builtin_object, describe
 
     lines = [f"{len(BUILTIN_OBJECTS)} built-in objects (default: {DEFAULT_OBJECT}):"]
     for name in BUILTIN_OBJECTS:
@@ -116,7 +115,7 @@ def build_models(mesh_items: list[str], builtin: list[str], scale: float = 1.0,
                  ids: list[int] | None = None) -> tuple[dict[int, Mesh], dict[int, ModelInfo]]:
     """Meshes (centred at their bounding-box centres) and models_info by object id, from mesh files/folders
     and built-in object names."""
-    from hccepose.objects import BUILTIN_OBJECTS, builtin_object
+    from hccepose.synth.objects import BUILTIN_OBJECTS, builtin_object
 
     unknown = [n for n in builtin if n not in BUILTIN_OBJECTS]
     if unknown:

@@ -26,9 +26,9 @@ from hccepose.bop import (
     save_detections,
     write_results_csv,
 )
-from hccepose.detect import BoxDetection, DetectionFile, DetectionSource, GTBoxes
-from hccepose.evaluate.coords import CoordinateMaps, coordinate_maps_name, save_coordinate_maps
-from hccepose.inference import STAGES, Estimator, PoseEstimate
+from hccepose.bop.coordinate_maps import CoordinateMaps, coordinate_maps_name, save_coordinate_maps
+from hccepose.detect.boxes import BoxDetection, DetectionFile, DetectionSource, GTBoxes
+from hccepose.inference.estimator import STAGES, Estimator, PoseEstimate
 
 log = logging.getLogger(__name__)
 

@@ -1,0 +1,5 @@
+"""``python -m hccepose.cli`` (as torchrun runs it)."""
+
+from hccepose.cli import main
+
+raise SystemExit(main())

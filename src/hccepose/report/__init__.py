@@ -1,0 +1,1 @@
+"""The HTML report of a prediction folder (``page``) and its figures (``viz``)."""
