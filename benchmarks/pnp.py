@@ -57,7 +57,7 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 
 from hccepose.core import codec  # noqa: E402
 from hccepose.core.geometry import crop_camera, crop_pixel_grid, project, square_crop, symmetry_transforms  # noqa: E402
-from hccepose.pnp.solver import STRATEGIES, solve_pose  # noqa: E402
+from hccepose.pnp import STRATEGIES, solve_pose  # noqa: E402
 from hccepose.render import render_object  # noqa: E402
 
 K_IMAGE = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])

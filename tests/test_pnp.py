@@ -10,18 +10,11 @@ import pytest
 from scipy.spatial import cKDTree
 
 from hccepose.core.geometry import crop_pixel_grid, project, square_crop
-from hccepose.pnp.solver import (
-    MAX_INTERIOR,
-    MIN_SET,
-    STRATEGIES,
-    _quartic_real_roots,
-    _solve_minimal,
-    dense_correspondences,
-    mean_nn_distance,
-    refine_pose,
-    sample_hypotheses,
-    solve_pose,
-)
+from hccepose.pnp import STRATEGIES, dense_correspondences, mean_nn_distance, refine_pose, sample_hypotheses, solve_pose
+from hccepose.pnp.correspondences import MAX_INTERIOR
+from hccepose.pnp.hypotheses import MIN_SET
+from hccepose.pnp.inliers import count_inliers, inlier_mask
+from hccepose.pnp.minimal import _quartic_real_roots, solve_minimal
 
 K = np.array([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]])
 HALF = np.array([40.0, 25.0, 15.0])  # box half-extents (mm), asymmetric proportions
@@ -142,7 +135,7 @@ def test_minimal_solvers_agree_on_exact_sets(maps):
     corr = dense_correspondences(mask, front, back, grid, "bfu")
     hyp = sample_hypotheses(corr, 200, rng=4)
     for solver in ("grunert", "ap3p"):
-        Rs, ts = _solve_minimal(hyp, K, solver)
+        Rs, ts = solve_minimal(hyp, K, solver)
         assert len(Rs) >= 195  # a few near-degenerate triangles may be skipped
         assert np.abs(Rs - R0).max() < 1e-6 and np.abs(ts - T0).max() < 1e-6 * np.linalg.norm(T0)
     res = solve_pose(mask, front, back, grid, K, minimal_solver="ap3p", refine=False)
@@ -319,3 +312,20 @@ def test_bad_arguments_raise(maps):
         solve_pose(mask, front, back, grid, K, iterations=0)
     with pytest.raises(ValueError, match="refine_error"):
         solve_pose(mask, front, back, grid, K, refine_error="pixels")
+
+
+def test_inlier_count_and_mask_are_one_test():
+    """count_inliers over several poses and inlier_mask of each pose agree point for point (one kernel), and a
+    point behind the camera is never an inlier."""
+    rng = np.random.default_rng(4)
+    xyz = rng.uniform(-50, 50, (500, 3))
+    R0, t0 = rot((0.2, 1.0, 0.1), 25.0), np.array([10.0, -5.0, 600.0])
+    uv = project(K, R0, t0, xyz) + rng.normal(0.0, 2.0, (500, 2))
+    Rs = np.stack([R0, rot((1, 0, 0), 3.0) @ R0, R0])
+    ts = np.stack([t0, t0 + [2.0, 0.0, 0.0], -t0])  # the last pose puts every point behind the camera
+    counts = count_inliers(Rs, ts, K, xyz, uv, 2.0)
+    masks = [inlier_mask(R, t, K, xyz, uv, 2.0) for R, t in zip(Rs, ts)]
+    assert counts.tolist() == [int(m.sum()) for m in masks]
+    err = np.linalg.norm(project(K, R0, t0, xyz) - uv, axis=1)
+    assert np.array_equal(masks[0], err < 2.0)
+    assert counts[2] == 0 and 0 < counts[1] < counts[0]

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from hccepose.core.camera import check_intrinsics
+
 #: default near distance (mm): triangles with a vertex closer to the camera plane are skipped
 NEAR_MM = 1.0
 _EDGE_TOL_PX = 1e-7
@@ -183,16 +185,7 @@ class VisibilityBuffer:
 
 def check_camera(K, width, height) -> tuple[np.ndarray, int, int]:
     """Validate intrinsics and image size; returns (K float64, width, height)."""
-    try:
-        K = np.asarray(K, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"K must be a 3x3 numeric matrix: {exc}") from exc
-    if K.shape != (3, 3):
-        raise ValueError(f"K must have shape (3, 3), got {K.shape}")
-    if not np.all(np.isfinite(K)):
-        raise ValueError("K contains NaN or inf")
-    if not (K[0, 0] > 0 and K[1, 1] > 0) or K[1, 0] != 0 or not np.allclose(K[2], [0.0, 0.0, 1.0]):
-        raise ValueError(f"K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}")
+    K = check_intrinsics(K)
     for name, value in (("width", width), ("height", height)):
         if isinstance(value, bool) or not float(value).is_integer() or int(value) <= 0:
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
