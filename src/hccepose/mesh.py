@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
+from hccepose.core.io import atomic_write
 from hccepose.core.model_info import ContinuousSymmetry, ModelInfo
 
 log = logging.getLogger(__name__)
@@ -145,8 +146,13 @@ def _read_visuals(tm, path: Path) -> tuple[np.ndarray | None, np.ndarray | None,
         if image is not None and tm.visual.uv is not None and len(tm.visual.uv) == n:
             uv, texture = np.asarray(tm.visual.uv, dtype=np.float64), image
         elif colors is None:
-            log.warning("%s: texture coordinates without a readable texture image; using material colours", path)
-            colors = np.asarray(tm.visual.to_color().vertex_colors)[:, :3]
+            log.warning("%s: texture coordinates without a readable texture image (missing or unreadable "
+                        "texture file?); using material colours", path)
+            try:
+                colors = np.asarray(tm.visual.to_color().vertex_colors)[:, :3]
+            except (TypeError, ValueError, AttributeError, IndexError):  # trimesh without a material colour
+                log.warning("%s: no material colour either; the mesh is left uncoloured", path)
+                colors = None
     elif kind in ("vertex", "face") and colors is None:
         colors = np.asarray(tm.visual.vertex_colors)[:, :3]
     return colors, uv, texture
@@ -183,24 +189,29 @@ def save_mesh(mesh: Mesh, path: str | Path, binary: bool = True) -> None:
         texture_name = path.with_suffix(".png").name
         from PIL import Image
 
-        Image.fromarray(mesh.texture, mode="RGB").save(path.with_suffix(".png"))
+        texture = Image.fromarray(mesh.texture, mode="RGB")
+        atomic_write(path.with_suffix(".png"), lambda tmp: texture.save(tmp, format="PNG"))
         header.append(f"comment TextureFile {texture_name}")
         vert["texture_u"], vert["texture_v"] = mesh.uv.T
     ply_types = {"<f8": "double", "u1": "uchar"}
     header.append(f"element vertex {len(vert)}")
     header += [f"property {ply_types[t]} {name}" for name, t in fields]
     header += [f"element face {len(mesh.faces)}", "property list uchar int vertex_indices", "end_header"]
-    with open(path, "wb") as f:
-        f.write(("\n".join(header) + "\n").encode("ascii"))
-        if binary:
-            face = np.empty(len(mesh.faces), dtype=[("n", "u1"), ("v", "<i4", (3,))])
-            face["n"], face["v"] = 3, mesh.faces
-            f.write(vert.tobytes())
-            f.write(face.tobytes())
-        else:
-            fmt = {"<f8": "%.17g", "u1": "%d"}
-            np.savetxt(f, vert, fmt=" ".join(fmt[t] for _, t in fields))
-            np.savetxt(f, np.column_stack([np.full(len(mesh.faces), 3), mesh.faces]), fmt="%d")
+
+    def writer(tmp: Path) -> None:
+        with open(tmp, "wb") as f:
+            f.write(("\n".join(header) + "\n").encode("ascii"))
+            if binary:
+                face = np.empty(len(mesh.faces), dtype=[("n", "u1"), ("v", "<i4", (3,))])
+                face["n"], face["v"] = 3, mesh.faces
+                f.write(vert.tobytes())
+                f.write(face.tobytes())
+            else:
+                fmt = {"<f8": "%.17g", "u1": "%d"}
+                np.savetxt(f, vert, fmt=" ".join(fmt[t] for _, t in fields))
+                np.savetxt(f, np.column_stack([np.full(len(mesh.faces), 3), mesh.faces]), fmt="%d")
+
+    atomic_write(path, writer)
 
 
 # ------------------------------------------------------------------------------------------ geometry
@@ -349,3 +360,49 @@ def shift_symmetries(symmetries_discrete: Iterable = (), symmetries_continuous: 
         cont.append(ContinuousSymmetry(axis=sym.axis, offset=p))
     return disc, cont
 
+
+
+# ------------------------------------------------------------------------------------------ sanity checks
+
+#: a diameter below this (mm) suggests a mesh in metres: the smallest BOP objects are ~30 mm across, so a
+#: real object under 5 mm is implausible, while a 5-300 mm object written in metres measures 0.005-0.3
+METRE_SCALE_DIAMETER_MM = 5.0
+#: a bounding-box side below this share of the longest side makes the mesh flat: the normalised coordinate
+#: of that axis is then mostly noise, and front and back surfaces nearly coincide
+FLAT_SIDE_RATIO = 0.01
+#: a share of zero-area faces above this marks the mesh degenerate (their normals and barycentrics are undefined)
+DEGENERATE_FACE_SHARE = 0.01
+
+
+def mesh_problems(mesh: Mesh) -> list[str]:
+    """What makes a mesh a poor model for HccePose(BF), each with the measured reason: metre-scale (diameter
+    under METRE_SCALE_DIAMETER_MM), flat (a box side under FLAT_SIDE_RATIO of the longest), degenerate
+    (more than DEGENERATE_FACE_SHARE zero-area faces) and not watertight (the back surface, the farthest
+    intersection along each ray, needs a closed mesh). Empty when none applies."""
+    import trimesh
+
+    problems = []
+    v, f = mesh.vertices, mesh.faces
+    d = diameter(v)
+    if d < METRE_SCALE_DIAMETER_MM:
+        problems.append(f"metre-scale? diameter {d:.4g} mm is under {METRE_SCALE_DIAMETER_MM:g} mm (a mesh in "
+                        f"metres needs --scale 1000)")
+    size = v.max(0) - v.min(0)
+    if size.max() > 0 and size.min() < FLAT_SIDE_RATIO * size.max():
+        axis = "xyz"[int(np.argmin(size))]
+        problems.append(f"flat: its {axis} side is {size.min():.4g} mm, {size.min() / size.max():.2%} of the "
+                        f"longest side ({size.max():.4g} mm)")
+    tri = v[f]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    zero = int(np.count_nonzero(area <= 1e-12 * max(d, 1e-9) ** 2))
+    if zero > DEGENERATE_FACE_SHARE * len(f):
+        problems.append(f"degenerate: {zero} of {len(f)} faces ({zero / len(f):.1%}) have zero area")
+    tm = trimesh.Trimesh(v, f, process=True)  # merges vertices by position (uv seams split them)
+    edges = np.sort(tm.edges, axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    open_edges = int(np.count_nonzero(counts == 1))
+    odd = int(np.count_nonzero(counts > 2))
+    if open_edges or odd:
+        problems.append(f"not watertight: {open_edges} boundary edge(s) and {odd} edge(s) shared by more than two "
+                        f"faces, of {len(counts)} (the back surface needs a closed mesh)")
+    return problems

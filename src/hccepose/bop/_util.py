@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from hccepose.bop.errors import BopFormatError
+from hccepose.core.io import atomic_write_text
 from hccepose.core.records import ArrayRecord, array_field, values_equal  # noqa: F401 (re-exported)
 
 _NUMBER = (int, float)
@@ -33,7 +34,6 @@ def write_json(path: str | Path, data: Any) -> None:
     Floats are written with ``repr`` precision, so reading back gives the identical numbers; NaN is refused.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
 
     def dump(v: Any) -> str:
         try:
@@ -49,8 +49,7 @@ def write_json(path: str | Path, data: Any) -> None:
         text = "[\n" + body + "\n]\n" if data else "[]\n"
     else:
         text = dump(data) + "\n"
-    with open(path, "w", encoding="utf-8") as f:
-        f.write(text)
+    atomic_write_text(path, text)
 
 
 def int_key(key: str, where: str) -> int:

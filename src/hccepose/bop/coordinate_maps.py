@@ -4,12 +4,14 @@ The project's own companion to the BOP results CSV."""
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from hccepose.core.geometry import CropBox
+from hccepose.core.io import atomic_save_npz
 
 
 @dataclass
@@ -33,9 +35,8 @@ def coordinate_maps_name(scene_id: int, im_id: int, obj_id: int, index: int) -> 
 def save_coordinate_maps(path: Path, maps: CoordinateMaps, codes: np.ndarray | None = None) -> Path:
     """Write one estimate's maps (and, optionally, its predicted codes [2C, h, w] as float16) to ``path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     extra = {} if codes is None else {"codes": np.asarray(codes, dtype=np.float16)}
-    np.savez_compressed(
+    atomic_save_npz(
         path,
         ids=np.array([maps.scene_id, maps.im_id, maps.obj_id]),
         mask=maps.mask.astype(bool),
@@ -49,6 +50,7 @@ def save_coordinate_maps(path: Path, maps: CoordinateMaps, codes: np.ndarray | N
 
 
 def load_coordinate_maps(path: Path) -> CoordinateMaps:
+    """Read one coordinate-maps file; ValueError naming it when it is not one (truncated, wrong keys)."""
     try:
         with np.load(path) as data:
             scene_id, im_id, obj_id = (int(v) for v in data["ids"])
@@ -56,5 +58,5 @@ def load_coordinate_maps(path: Path) -> CoordinateMaps:
                 scene_id, im_id, obj_id, data["mask"], data["front_xyz"], data["back_xyz"],
                 CropBox(*(float(v) for v in data["crop"])), data["K"],
             )
-    except (OSError, KeyError, ValueError) as exc:
+    except (OSError, KeyError, ValueError, TypeError, EOFError, zipfile.BadZipFile) as exc:
         raise ValueError(f"{path}: not a coordinate-maps file ({exc})") from exc

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 
 from hccepose.bop.errors import BopFormatError
+from hccepose.core.io import atomic_write
 
 DEPTH_MAX = 65535
 
@@ -24,13 +25,16 @@ def _imread(path: str | Path, flags: int) -> np.ndarray:
 
 def _imwrite(path: str | Path, img: np.ndarray, params: list[int] | None = None) -> None:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        ok = cv2.imwrite(str(path), img, params or [])
-    except cv2.error as e:
-        raise BopFormatError(f"{path}: cannot write image ({e})") from None
-    if not ok:
-        raise BopFormatError(f"{path}: cannot write image (unknown extension '{path.suffix}'?)")
+
+    def writer(tmp: Path) -> None:
+        try:
+            ok = cv2.imwrite(str(tmp), img, params or [])
+        except cv2.error as e:
+            raise BopFormatError(f"{path}: cannot write image ({e})") from None
+        if not ok:
+            raise BopFormatError(f"{path}: cannot write image (unknown extension '{path.suffix}'?)")
+
+    atomic_write(path, writer)
 
 
 def read_rgb(path: str | Path) -> np.ndarray:

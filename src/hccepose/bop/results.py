@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from hccepose.bop.errors import BopFormatError
+from hccepose.core.io import atomic_write_text
 from hccepose.core.records import ArrayRecord, array_field
 
 HEADER = "scene_id,im_id,obj_id,score,R,t,time"
@@ -104,10 +105,7 @@ def write_results_csv(path: str | Path, results: list[PoseResult]) -> None:
         R = " ".join(_fmt(v) for v in r.R.ravel())
         t = " ".join(_fmt(v) for v in r.t)
         lines.append(f"{r.scene_id},{r.im_id},{r.obj_id},{_fmt(r.score)},{R},{t},{_fmt(r.time)}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", encoding="utf-8") as f:
-        f.write("\n".join(lines) + "\n")
+    atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 def _numbers(text: str, n: int | None, name: str, where: str) -> list[float]:

@@ -20,6 +20,7 @@ import numpy as np
 
 from hccepose.core import codec
 from hccepose.core.geometry import project
+from hccepose.core.io import atomic_write
 from hccepose.mesh import Mesh
 from hccepose.render import render_object
 
@@ -246,7 +247,10 @@ def save_png(path: str | Path, rgb: np.ndarray) -> Path:
     """Write an RGB uint8 image as PNG (creating the folder); returns the path."""
     rgb = _rgb(rgb, "rgb")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
-        raise OSError(f"{path}: could not write the PNG")
-    return path
+    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+
+    def writer(tmp: Path) -> None:
+        if not cv2.imwrite(str(tmp), bgr):
+            raise OSError(f"{path}: could not write the PNG")
+
+    return atomic_write(path, writer)
