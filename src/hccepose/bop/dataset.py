@@ -7,7 +7,7 @@ first use and cached (per file, and per image once converted to records).
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from functools import cached_property
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -118,12 +118,26 @@ class _DirIndex:
         return None
 
 
+def _camera_json_reader(path: Path) -> Callable[[], CameraInfo | None]:
+    """A cached reader of a camera.json that may not exist (None then)."""
+    cache: list[CameraInfo | None] = []
+
+    def read() -> CameraInfo | None:
+        if not cache:
+            cache.append(load_camera_json(path) if path.is_file() else None)
+        return cache[0]
+
+    return read
+
+
 class BopScene:
     """One scene folder ``SPLIT/{scene_id:06d}``; all files are read lazily and cached."""
 
-    def __init__(self, path: str | Path, scene_id: int | None = None):
+    def __init__(self, path: str | Path, scene_id: int | None = None,
+                 default_camera: Callable[[], CameraInfo | None] | None = None):
         self.path = Path(path)
         self.scene_id = int(self.path.name) if scene_id is None else int(scene_id)
+        self._default_camera = default_camera  # the dataset's camera.json (image size when scene_camera has none)
         self._camera = _LazyJson(self.path / "scene_camera.json", parse_camera_entry)
         self._gt = _LazyJson(self.path / "scene_gt.json", parse_gt_list)
         self._gt_info = _LazyJson(self.path / "scene_gt_info.json", parse_gt_info_list)
@@ -153,7 +167,32 @@ class BopScene:
         return self._gt.get(im_id)
 
     def gt_info(self, im_id: int) -> list[GTInfo]:
-        return self._gt_info.get(im_id)
+        """scene_gt_info entries of one image, checked to be exactly as many as its scene_gt.json entries."""
+        infos = self._gt_info.get(im_id)
+        if self._gt.exists:
+            n_gt = len(self.gt(im_id))
+            if len(infos) != n_gt:
+                raise BopFormatError(f"{self._gt_info.path}: image {im_id}: {len(infos)} entries but "
+                                     f"{self._gt.path.name} has {n_gt} (the files must list the same instances)")
+        return infos
+
+    def image_size(self, im_id: int) -> tuple[int, int] | None:
+        """(width, height) the camera of ``im_id`` gives: scene_camera.json's, else the dataset's camera.json;
+        None when neither says."""
+        cam = self.camera(im_id) if self._camera.exists else None
+        if cam is not None and cam.width is not None and cam.height is not None:
+            return cam.width, cam.height
+        default = self._default_camera() if self._default_camera is not None else None
+        if default is not None and default.width is not None and default.height is not None:
+            return default.width, default.height
+        return None
+
+    def _check_size(self, im_id: int, path: Path, img: np.ndarray) -> np.ndarray:
+        size = self.image_size(im_id)
+        if size is not None and (img.shape[1], img.shape[0]) != size:
+            raise BopFormatError(f"{path}: image is {img.shape[1]}x{img.shape[0]} but its camera says "
+                                 f"{size[0]}x{size[1]} (K would not match the pixels)")
+        return img
 
     # --------------------------------------------------------------- paths
 
@@ -189,11 +228,13 @@ class BopScene:
 
     def read_rgb(self, im_id: int) -> np.ndarray:
         """RGB uint8 (H, W, 3); gray images come back as 3 equal channels."""
-        return images.read_rgb(self.rgb_path(im_id))
+        path = self.rgb_path(im_id)
+        return self._check_size(im_id, path, images.read_rgb(path))
 
     def read_depth(self, im_id: int) -> np.ndarray:
         """float32 depth in mm (png value x the image's depth_scale)."""
-        return images.read_depth(self.depth_path(im_id), self.camera(im_id).depth_scale)
+        path = self.depth_path(im_id)
+        return self._check_size(im_id, path, images.read_depth(path, self.camera(im_id).depth_scale))
 
     def read_mask(self, im_id: int, gt_id: int) -> np.ndarray:
         return images.read_mask(self.mask_path(im_id, gt_id))
@@ -249,11 +290,12 @@ class BopScene:
 class BopSplit:
     """A split folder (``train_pbr``, ``test``, ``test_primesense``, ...) holding ``{scene_id:06d}`` scenes."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, default_camera: Callable[[], CameraInfo | None] | None = None):
         self.path = Path(path)
         if not self.path.is_dir():
             raise BopFormatError(f"{self.path}: split folder not found")
         self._scenes: dict[int, BopScene] = {}
+        self._default_camera = default_camera or _camera_json_reader(self.path.parent / "camera.json")
 
     def __repr__(self) -> str:
         return f"BopSplit({str(self.path)!r})"
@@ -286,7 +328,7 @@ class BopSplit:
             path = self.path / f"{scene_id:06d}"
             if not path.is_dir():
                 raise BopFormatError(f"{self.path}: no scene folder {scene_id:06d}")
-            self._scenes[scene_id] = BopScene(path, scene_id)
+            self._scenes[scene_id] = BopScene(path, scene_id, self._default_camera)
         return self._scenes[scene_id]
 
     def scenes(self) -> Iterator[BopScene]:
@@ -342,6 +384,10 @@ class BopDataset:
         """test_targets_bop19.json, read on first access."""
         return load_test_targets(self.root / "test_targets_bop19.json")
 
+    def _camera_or_none(self) -> CameraInfo | None:
+        """camera.json when the dataset has one, else None."""
+        return self.camera if self.camera_path.is_file() else None
+
     @property
     def split_names(self) -> list[str]:
         """Sub-folders holding at least one scene folder (e.g. ``test``, ``train_pbr``)."""
@@ -355,6 +401,6 @@ class BopDataset:
 
     def split(self, name: str) -> BopSplit:
         if name not in self._splits:
-            self._splits[name] = BopSplit(self.root / name)
+            self._splits[name] = BopSplit(self.root / name, self._camera_or_none)
         return self._splits[name]
 

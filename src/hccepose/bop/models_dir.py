@@ -8,11 +8,14 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from hccepose.bop.models_info import load_models_info, save_models_info
+from hccepose.core.io import prepare_output_folder
 from hccepose.core.model_info import ModelInfo
 from hccepose.mesh import Mesh, MeshError, compute_model_info, load_mesh, save_mesh
 
 log = logging.getLogger(__name__)
 
+#: the command name in the marker of a models folder (core.io.OWNED_MARKER)
+MADE_BY = "hccepose models"
 MODEL_FILE_RE = re.compile(r"^obj_(\d+)\.(ply|obj|stl)$", re.IGNORECASE)
 
 
@@ -24,7 +27,9 @@ def model_filename(obj_id: int) -> str:
 def write_models_dir(out_dir: str | Path, meshes: Mapping[int, Mesh], infos: Mapping[int, ModelInfo] | None = None,
                      binary: bool = True) -> Path:
     """Write a BOP ``models/`` folder: ``obj_{id:06d}.ply`` per mesh and ``models_info.json`` (computed from
-    the meshes, without symmetries, when ``infos`` is None). Returns the path of models_info.json."""
+    the meshes, without symmetries, when ``infos`` is None). The folder is marked as made by hccepose; the
+    files of an earlier write there are replaced, while a folder hccepose did not make is refused when it
+    already holds one of the files (core.io.prepare_output_folder). Returns the path of models_info.json."""
     out_dir = Path(out_dir)
     if not meshes:
         raise ValueError(f"write_models_dir({out_dir}): no meshes given")
@@ -33,7 +38,10 @@ def write_models_dir(out_dir: str | Path, meshes: Mapping[int, Mesh], infos: Map
     missing = sorted(set(meshes) - set(infos))
     if missing:
         raise ValueError(f"write_models_dir({out_dir}): infos has no entry for object ids {missing}")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    names = [model_filename(i) for i in sorted(meshes)]
+    names += [Path(n).with_suffix(".png").name for n, m in zip(names, (meshes[i] for i in sorted(meshes)))
+              if m.texture is not None]
+    prepare_output_folder(out_dir, MADE_BY, names + ["models_info.json"], None, f"models folder {out_dir}")
     for obj_id, m in sorted(meshes.items()):
         save_mesh(m, out_dir / model_filename(obj_id), binary=binary)
     info_path = out_dir / "models_info.json"

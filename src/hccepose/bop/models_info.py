@@ -22,6 +22,31 @@ from hccepose.bop.errors import BopFormatError
 from hccepose.core.model_info import ContinuousSymmetry, ModelInfo
 
 _AXES = ("x", "y", "z")
+#: tolerance on |R R^T - I|, |det R - 1| and the bottom row [0, 0, 0, 1] of a discrete symmetry (the BOP
+#: files store 6-8 significant digits, so 1e-6 would reject real files; 1e-3 still rejects any scaling)
+RIGID_TOL = 1e-3
+
+
+def validate_model_info(info: ModelInfo, where: str) -> None:
+    """Range checks of one models_info entry: diameter > 0, every size > 0, each discrete symmetry a rigid
+    transform (R orthonormal with det +1, bottom row [0, 0, 0, 1], within RIGID_TOL). BopFormatError naming
+    ``where`` and the field."""
+    if not info.diameter > 0:
+        raise BopFormatError(f"{where}: field 'diameter' must be > 0 (mm), got {info.diameter}")
+    for a, size in zip(_AXES, info.size_xyz):
+        if not size > 0:
+            raise BopFormatError(f"{where}: field 'size_{a}' must be > 0 (mm), got {size} (a flat or empty "
+                                 f"bounding box cannot normalise object coordinates)")
+    for i, S in enumerate(info.symmetries_discrete):
+        name = f"symmetries_discrete[{i}]"
+        R = S[:3, :3]
+        ortho = float(np.abs(R @ R.T - np.eye(3)).max())
+        det = float(np.linalg.det(R))
+        bottom = float(np.abs(S[3] - np.array([0.0, 0.0, 0.0, 1.0])).max())
+        if ortho > RIGID_TOL or abs(det - 1.0) > RIGID_TOL or bottom > RIGID_TOL:
+            raise BopFormatError(f"{where}: field '{name}' is not a rigid transform (max |R R^T - I| = "
+                                 f"{ortho:.3g}, det R = {det:.6g}, bottom row {S[3].tolist()}; tolerance "
+                                 f"{RIGID_TOL})")
 
 
 def _parse_model_info(entry: object, where: str) -> ModelInfo:
@@ -41,8 +66,10 @@ def _parse_model_info(entry: object, where: str) -> ModelInfo:
             raise BopFormatError(f"{w}: field 'axis' is the zero vector")
         offset = as_floats(get_field(s, "offset", w), 3, "offset", w)
         cont.append(ContinuousSymmetry(axis=axis, offset=offset))
-    return ModelInfo(diameter=diameter, min_xyz=mins, size_xyz=sizes, symmetries_discrete=disc,
+    info = ModelInfo(diameter=diameter, min_xyz=mins, size_xyz=sizes, symmetries_discrete=disc,
                      symmetries_continuous=cont)
+    validate_model_info(info, where)
+    return info
 
 
 def load_models_info(path: str | Path) -> dict[int, ModelInfo]:
@@ -61,6 +88,9 @@ def save_models_info(path: str | Path, infos: dict[int, ModelInfo]) -> None:
         check_finite(np.array([info.diameter]), "diameter", where)
         check_finite(info.min_xyz, "min_xyz", where)
         check_finite(info.size_xyz, "size_xyz", where)
+        for S in info.symmetries_discrete:
+            check_finite(S, "symmetries_discrete", where)
+        validate_model_info(info, where)
         for a, lo, size in zip(_AXES, info.min_xyz, info.size_xyz):
             entry[f"min_{a}"] = float(lo)
             entry[f"size_{a}"] = float(size)

@@ -85,6 +85,19 @@ class GTInfo:
 # ---------------------------------------------------------------- parsing single entries (used lazily by BopScene)
 
 
+def validate_camera(cam: CameraInfo, where: str) -> CameraInfo:
+    """Range checks of a camera: depth_scale > 0, fx, fy > 0, width/height >= 1 when given."""
+    if not cam.depth_scale > 0:
+        raise BopFormatError(f"{where}: field 'depth_scale' must be > 0, got {cam.depth_scale}")
+    if not (cam.K[0, 0] > 0 and cam.K[1, 1] > 0):
+        raise BopFormatError(f"{where}: field 'cam_K' must have fx, fy > 0, got fx {cam.K[0, 0]}, fy {cam.K[1, 1]}")
+    for name in ("width", "height"):
+        value = getattr(cam, name)
+        if value is not None and value < 1:
+            raise BopFormatError(f"{where}: field '{name}' must be >= 1, got {value}")
+    return cam
+
+
 def parse_camera_entry(entry: Any, where: str) -> CameraInfo:
     """One scene_camera.json entry -> CameraInfo."""
     entry = require_dict(entry, where)
@@ -96,7 +109,8 @@ def parse_camera_entry(entry: Any, where: str) -> CameraInfo:
         t = as_floats(get_field(entry, "cam_t_w2c", where), 3, "cam_t_w2c", where)
     width = as_int(entry["width"], "width", where) if "width" in entry else None
     height = as_int(entry["height"], "height", where) if "height" in entry else None
-    return CameraInfo(K=K, depth_scale=depth_scale, R_w2c=R, t_w2c=t, width=width, height=height)
+    return validate_camera(CameraInfo(K=K, depth_scale=depth_scale, R_w2c=R, t_w2c=t, width=width, height=height),
+                           where)
 
 
 def parse_gt_list(entries: Any, where: str) -> list[GTInstance]:
@@ -126,6 +140,8 @@ def parse_gt_info_list(entries: Any, where: str) -> list[GTInfo]:
                 visib_fract=as_float(get_field(e, "visib_fract", w), "visib_fract", w),
             )
         )
+        if not 0.0 <= out[-1].visib_fract <= 1.0:
+            raise BopFormatError(f"{w}: field 'visib_fract' must be in [0, 1], got {out[-1].visib_fract}")
     return out
 
 
@@ -144,12 +160,12 @@ def load_camera_json(path: str | Path) -> CameraInfo:
     d = require_dict(read_json(path), where)
     fx, fy, cx, cy = (as_float(get_field(d, k, where), k, where) for k in ("fx", "fy", "cx", "cy"))
     K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    return CameraInfo(
+    return validate_camera(CameraInfo(
         K=K,
         depth_scale=as_float(d.get("depth_scale", 1.0), "depth_scale", where),
         width=as_int(get_field(d, "width", where), "width", where),
         height=as_int(get_field(d, "height", where), "height", where),
-    )
+    ), where)
 
 
 def load_scene_camera(path: str | Path) -> dict[int, CameraInfo]:
