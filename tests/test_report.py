@@ -104,7 +104,7 @@ def run_dir(tmp_path_factory):
     (pred / "run.json").write_text(json.dumps({
         "method": "hccepose", "dataset": str(root), "split": "test", "checkpoints": ["runs/a <b>"],
         "detections": "gt-oracle", "device": "cpu", "scheme": {"1": "hcce", "2": "hcce"}, "levels": {"1": 8, "2": 8},
-        "results_csv": csv.name}))
+        "results_csv": csv.name, "complete": True}))
     (pred / "timings.json").write_text(json.dumps({
         "crop": {"median_ms": 0.4, "mean_ms": 0.5}, "network": {"median_ms": 12.25, "mean_ms": 13.0},
         "decode": {"median_ms": 1.0, "mean_ms": 1.1}, "pnp": {"median_ms": 7.5, "mean_ms": 8.0},

@@ -13,10 +13,12 @@ from __future__ import annotations
 import json
 import logging
 import resource
-import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+
+from hccepose.core.devices import check_device
+from hccepose.core.io import atomic_write_json, ensure_owned_or_new, mark_owned, remove_owned
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +60,35 @@ class DemoConfig:
     progress: bool = True
 
 
+    def check(self) -> None:
+        """Every setting, before anything is written (ValueError naming the flag)."""
+        import math
+
+        from hccepose.synth.generate import MAX_IMAGE_SIDE
+        from hccepose.synth.objects import BUILTIN_OBJECTS
+
+        if not (isinstance(self.minutes, (int, float)) and math.isfinite(self.minutes) and self.minutes > 0):
+            raise ValueError(f"--minutes must be a number > 0, got {self.minutes!r}")
+        for name in ("train_scenes", "test_scenes", "images_per_scene", "test_images_per_scene", "batch_size",
+                     "workers"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be an integer >= 1, got {value!r}")
+        if self.loader_workers < 0:
+            raise ValueError(f"--loader-workers must be >= 0, got {self.loader_workers}")
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if not 32 <= value <= MAX_IMAGE_SIDE:
+                raise ValueError(f"--{name} must be between 32 and {MAX_IMAGE_SIDE} pixels, got {value}")
+        if self.object is not None and self.object not in BUILTIN_OBJECTS:
+            raise ValueError(f"--object: unknown built-in object {self.object!r}; choose from "
+                             f"{', '.join(BUILTIN_OBJECTS)}")
+
+
+#: the command name in the marker of the demo's output folder (core.io.OWNED_MARKER)
+MADE_BY = "hccepose demo"
+
+
 def default_object() -> str:
     from hccepose.synth.objects import DEFAULT_OBJECT
 
@@ -69,7 +100,7 @@ def _cached(marker: Path, key: dict) -> bool:
 
 
 def _mark(marker: Path, key: dict) -> None:
-    marker.write_text(json.dumps(key, indent=2))
+    atomic_write_json(marker, key)
 
 
 def build_dataset(cfg: DemoConfig, obj: str, dataset: Path) -> dict:
@@ -83,8 +114,7 @@ def build_dataset(cfg: DemoConfig, obj: str, dataset: Path) -> dict:
     marker = dataset / "demo_dataset.json"
     if _cached(marker, key):
         return {"cached": True}
-    if dataset.exists():
-        shutil.rmtree(dataset)
+    remove_owned(dataset, "demo")  # only a dataset hccepose made (it carries the marker)
     common = {"out": dataset, "objects": (obj,), "width": cfg.width, "height": cfg.height,
               "workers": max(1, cfg.workers), "progress": cfg.progress, "placement": cfg.placement}
     train = generate_split(SynthConfig(split="train_pbr", scenes=cfg.train_scenes,
@@ -114,8 +144,8 @@ def train_network(cfg: DemoConfig, dataset: Path, run_dir: Path) -> dict:
     marker = run_dir / "demo_run.json"
     if _cached(marker, key) and (run_dir / "last.pt").is_file():
         return {"cached": True}
-    if run_dir.exists():
-        shutil.rmtree(run_dir)
+    remove_owned(run_dir, "demo")  # only a run folder the demo made
+    mark_owned(run_dir, MADE_BY, what="training run")
     result = train(TrainConfig(
         dataset=str(dataset), obj_id=1, split="train_pbr", out=str(run_dir), iterations=1_000_000,
         workers=cfg.loader_workers, cache_images=True, val_split=None, progress=cfg.progress,
@@ -132,10 +162,13 @@ def run_demo(cfg: DemoConfig) -> dict:
     from hccepose.inference.predict import predict_split
     from hccepose.report.page import write_report
 
+    cfg.check()
+    check_device(cfg.device)
     out = Path(cfg.out)
-    if cfg.fresh and out.exists():
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if cfg.fresh:
+        remove_owned(out, "demo --fresh")  # only a folder an earlier demo made
+    ensure_owned_or_new(out, MADE_BY, "demo --out")
+    mark_owned(out, MADE_BY)
     obj = cfg.object or default_object()
     dataset, run_dir, pred_dir = out / "dataset", out / "run", out / "predictions"
     times = {}
@@ -149,8 +182,6 @@ def run_demo(cfg: DemoConfig) -> dict:
     times["train_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     print(f"[3/4] predicting on the held-out test split with GT boxes -> {pred_dir}")
-    if pred_dir.exists():
-        shutil.rmtree(pred_dir)
     pred = predict_split(dataset, "test", [run_dir / "last.pt"], pred_dir, gt_boxes=True, device=cfg.device,
                          progress=cfg.progress)
     times["predict_s"] = time.perf_counter() - t0
@@ -168,7 +199,7 @@ def run_demo(cfg: DemoConfig) -> dict:
                "scores": str(scores_path), "report": str(report), "synth": synth, "training": training,
                "times": {k: round(v, 1) for k, v in times.items()}, "peak_rss_mb_self_plus_max_child": round(peak_mb),
                "config": asdict(cfg)}
-    (out / "demo_summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    atomic_write_json(out / "demo_summary.json", summary, default=str)
     _print_summary(scores, summary)
     return {**summary, "scores_dict": scores}
 

@@ -7,7 +7,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import pickle
+import struct
 import sys
+import zipfile
 
 # subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -21,8 +24,28 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+#: what bad input can raise, turned into the one-line error (exit 2); anything else is a bug and keeps its trace
+BAD_INPUT_ERRORS: tuple[type[BaseException], ...] = (
+    ValueError, OSError, KeyError, RuntimeError, MemoryError, pickle.UnpicklingError, zipfile.BadZipFile,
+    struct.error, EOFError,
+)
+
+
+def _message(exc: BaseException) -> str:
+    """One line: the exception's text (KeyError's repr quotes are dropped), else its type."""
+    text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+    text = " ".join(text.split())  # one line
+    if isinstance(exc, MemoryError):
+        text = f"out of memory ({text or 'the requested size is too large'})"
+    elif isinstance(exc, (pickle.UnpicklingError, zipfile.BadZipFile, struct.error, EOFError)):
+        text = f"unreadable file ({type(exc).__name__}: {text or 'truncated'})"
+    return text or type(exc).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    """Run one subcommand; the only place where exceptions become ``hccepose CMD: error: ...`` (exit 2;
+    ``HCCEPOSE_DEBUG=1`` keeps the traceback). Ctrl-C exits 130 without a traceback."""
+    argv = sys.argv[1:] if argv is None else list(argv)
     parser = argparse.ArgumentParser(prog="hccepose", description="HccePose(BF) 6D pose estimation.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
@@ -30,16 +53,22 @@ def main(argv: list[str] | None = None) -> int:
         p.set_defaults(_module=module_name)
         if argv and argv[0] == name:
             importlib.import_module(module_name).add_arguments(p)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: usage error (2) or --help (0), already printed
+        return exc.code if isinstance(exc.code, int) else 2
     if args.command is None:
         parser.print_help()
         return 2
     try:
         return int(importlib.import_module(args._module).run(args) or 0)
-    except (ValueError, OSError, KeyError) as exc:  # bad input: one clear line (HCCEPOSE_DEBUG=1 for the trace)
+    except KeyboardInterrupt:
+        print(f"hccepose {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BAD_INPUT_ERRORS as exc:  # bad input: one clear line (HCCEPOSE_DEBUG=1 for the trace)
         if os.environ.get("HCCEPOSE_DEBUG"):
             raise
-        print(f"hccepose {args.command}: error: {exc}", file=sys.stderr)
+        print(f"hccepose {args.command}: error: {_message(exc)}", file=sys.stderr)
         return 2
 
 

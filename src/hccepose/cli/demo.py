@@ -13,7 +13,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=d.out, help=f"output folder (default ./{d.out})")
     parser.add_argument("--object", help="built-in object name (default: the asymmetric demo object)")
     parser.add_argument("--minutes", type=float, default=d.minutes, help="training budget in minutes")
-    parser.add_argument("--fresh", action="store_true", help="rebuild the dataset and retrain")
+    parser.add_argument("--fresh", action="store_true",
+                        help="remove OUT first (only a folder an earlier demo made) and rebuild everything")
     parser.add_argument("--device", default=d.device, help="cpu or cuda")
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--workers", type=int, default=d.workers, help="processes for synthesis")

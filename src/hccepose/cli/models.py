@@ -5,10 +5,9 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 from pathlib import Path
 
-from hccepose.bop import BopFormatError, ModelInfo, load_models_info
+from hccepose.bop import ModelInfo, load_models_info
 from hccepose.bop.models_dir import MODEL_FILE_RE, write_models_dir
 from hccepose.mesh import (
     MESH_EXTENSIONS,
@@ -17,6 +16,7 @@ from hccepose.mesh import (
     centred,
     compute_model_info,
     load_mesh,
+    mesh_problems,
     shift_symmetries,
 )
 
@@ -37,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="object ids, one per mesh in order (--meshes first, then --builtin); default: the "
                              "number in obj_XXXXXX file names if all have one, else 1, 2, ...")
     parser.add_argument("--ascii", action="store_true", help="write ascii PLY (default binary)")
+    parser.add_argument("--strict", action="store_true",
+                        help="refuse (write nothing) when a mesh looks wrong: metre-scale (diameter < 5 mm), "
+                             "flat, degenerate faces or not watertight; without it these are warnings")
     parser.add_argument("--list-builtin", action="store_true", help="list the built-in objects and exit")
 
 
@@ -94,19 +97,24 @@ def run(args: argparse.Namespace) -> int:
         print(list_builtin())
         return 0
     if args.out is None or not (args.meshes or args.builtin):
-        print("hccepose models: give --out and --meshes and/or --builtin (or --list-builtin)", file=sys.stderr)
-        return 2
-    try:
-        meshes, infos = build_models(args.meshes, args.builtin, args.scale, args.ids)
-        info_path = write_models_dir(args.out, meshes, infos, binary=not args.ascii)
-    except (ValueError, OSError, BopFormatError) as e:  # MeshError is a ValueError
-        print(f"hccepose models: error: {e}", file=sys.stderr)
-        return 1
+        raise ValueError("give --out and --meshes and/or --builtin (or --list-builtin)")
+    meshes, infos = build_models(args.meshes, args.builtin, args.scale, args.ids)
+    problems = {obj_id: mesh_problems(m) for obj_id, m in meshes.items()}
+    for obj_id, found in problems.items():
+        for problem in found:
+            log.warning("object %d (%s): %s", obj_id, meshes[obj_id].name, problem)
+    bad = {obj_id: found for obj_id, found in problems.items() if found}
+    if bad and args.strict:
+        first = next(iter(bad))
+        raise ValueError(f"--strict: {len(bad)} mesh(es) failed the sanity checks, e.g. object {first} "
+                         f"({meshes[first].name}): {'; '.join(bad[first])}; nothing written")
+    info_path = write_models_dir(args.out, meshes, infos, binary=not args.ascii)
     for obj_id, info in infos.items():
         sym = ("continuous" if info.symmetries_continuous else "discrete" if info.symmetries_discrete else "none")
         print(f"obj {obj_id:6d}  {meshes[obj_id].name:20s} diameter {info.diameter:8.2f} mm  "
               f"size {' x '.join(f'{s:.1f}' for s in info.size_xyz)} mm  faces {len(meshes[obj_id].faces)}  "
-              f"symmetries {sym}")
+              f"symmetries {sym}" + (f"  WARNING {len(problems[obj_id])} problem(s)" if problems[obj_id] else ""))
+    print("object ids: " + ", ".join(f"{meshes[i].name} -> {i}" for i in infos))
     print(f"wrote {len(meshes)} models and {info_path}")
     return 0
 

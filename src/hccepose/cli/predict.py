@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 
+from hccepose.bop.results import results_filename
+from hccepose.cli._args import check_device, positive_int
+from hccepose.core.io import check_plain_name
 from hccepose.inference.predict import load_boxes_file, predict_image, predict_split
 
 
@@ -25,28 +29,49 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
     parser.add_argument("--strategy", default="bfu", choices=("f", "b", "bf", "bfu"), help="PnP strategy")
     parser.add_argument("--no-coords", action="store_true", help="do not save coordinate maps")
-    parser.add_argument("--max-images", type=int, help="process at most this many images")
+    parser.add_argument("--max-images", type=positive_int, help="process at most this many images (>= 1; "
+                                                                 "default all)")
 
 
 def parse_K(text: str) -> np.ndarray:
     try:
         fx, fy, cx, cy = (float(v) for v in text.split(","))
     except ValueError as exc:
-        raise SystemExit(f"--K must be fx,fy,cx,cy (four numbers), got {text!r}") from exc
+        raise ValueError(f"--K must be fx,fy,cx,cy (four numbers), got {text!r}") from exc
+    if not (np.isfinite([fx, fy, cx, cy]).all() and fx > 0 and fy > 0):
+        raise ValueError(f"--K: fx, fy must be > 0 and all four finite, got {text!r}")
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
+def check_args(args: argparse.Namespace) -> None:
+    """Everything that can be checked before a checkpoint is loaded (ValueError naming the argument)."""
+    check_plain_name(args.method, "--method")
+    results_filename(args.method, "dataset", "test")  # no '_' in the method
+    check_plain_name(args.split, "--split")
+    check_device(args.device)
+    for path in args.checkpoints:
+        if not Path(path).exists():
+            raise FileNotFoundError(f"--checkpoints: no such file or folder: {path}")
+    for name in ("detections", "targets", "image", "boxes"):
+        value = getattr(args, name)
+        if value is not None and not Path(value).is_file():
+            raise FileNotFoundError(f"--{name}: no such file: {value}")
+    if args.dataset is not None and not Path(args.dataset).is_dir():
+        raise FileNotFoundError(f"--dataset: no such folder: {args.dataset}")
+
+
 def run(args: argparse.Namespace) -> int:
+    check_args(args)
     if args.image:
         if not (args.K and args.boxes):
-            raise SystemExit("single-image mode needs --image, --K and --boxes")
+            raise ValueError("single-image mode needs --image, --K and --boxes")
         summary = predict_image(args.image, parse_K(args.K), load_boxes_file(args.boxes), args.checkpoints,
                                 args.out, device=args.device, method=args.method)
     else:
         if not args.dataset:
-            raise SystemExit("give --dataset (split mode) or --image (single-image mode)")
+            raise ValueError("give --dataset (split mode) or --image (single-image mode)")
         if not (args.detections or args.gt_boxes):
-            raise SystemExit("give --detections FILE or --gt-boxes")
+            raise ValueError("give --detections FILE or --gt-boxes")
         summary = predict_split(args.dataset, args.split, args.checkpoints, args.out, detections=args.detections,
                                 gt_boxes=args.gt_boxes, targets_json=args.targets, method=args.method,
                                 device=args.device, strategy=args.strategy, save_coords=not args.no_coords,

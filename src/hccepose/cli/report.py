@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
+from hccepose.cli._args import non_negative_int
+from hccepose.core.io import check_plain_name
 from hccepose.report.page import write_report
 
 
@@ -15,15 +16,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dataset", help="BOP dataset folder (default: from PRED_DIR/run.json)")
     parser.add_argument("--split", help="split folder name (default: from PRED_DIR/run.json)")
     parser.add_argument("--out", help="output folder (default: PRED_DIR/report)")
-    parser.add_argument("--samples", type=int, default=6, help="best + worst estimates to show (default: 6)")
+    parser.add_argument("--samples", type=non_negative_int, default=6,
+                        help="best + worst estimates to show (default: 6)")
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        index = write_report(args.pred_dir, scores_path=args.scores, dataset=args.dataset, split=args.split,
-                             out_dir=args.out, samples=args.samples)
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"hccepose report: error: {exc}", file=sys.stderr)
-        return 2
+    if args.split is not None:
+        check_plain_name(args.split, "--split")
+    index = write_report(args.pred_dir, scores_path=args.scores, dataset=args.dataset, split=args.split,
+                         out_dir=args.out, samples=args.samples)
     print(f"report written to {index}")
     return 0

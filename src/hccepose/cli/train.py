@@ -10,9 +10,12 @@ import argparse
 import json
 import logging
 import os
-import sys
+from pathlib import Path
 
+from hccepose.bop.models_info import load_models_info
+from hccepose.cli._args import check_device
 from hccepose.config import LR_SCHEDULES, ConfigError, TrainConfig, read_mapping
+from hccepose.core.io import check_plain_name
 
 # flag dest -> TrainConfig field (flags left at None do not override the file)
 _FLAGS = {"dataset": "dataset", "obj_id": "obj_id", "split": "split", "preset": "preset", "iterations": "iterations",
@@ -85,20 +88,31 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     return cfg
 
 
+def check_args(cfg: TrainConfig, args: argparse.Namespace) -> None:
+    """What can be checked before the data is indexed and the network built (ValueError naming the argument)."""
+    check_device(None if cfg.device == "auto" else cfg.device)
+    if not Path(cfg.dataset).is_dir():
+        raise FileNotFoundError(f"--dataset: no such folder: {cfg.dataset}")
+    check_plain_name(cfg.split, "--split")
+    if cfg.val_split:
+        check_plain_name(cfg.val_split, "--val-split")
+    info_path = Path(cfg.dataset) / "models" / "models_info.json"
+    if cfg.obj_id is not None and info_path.is_file():
+        infos = load_models_info(info_path)  # validated once here (diameter, sizes, symmetries)
+        if cfg.obj_id not in infos:
+            raise ValueError(f"--obj-id {cfg.obj_id}: not an object of {info_path} (it has {sorted(infos)})")
+    pretrained = getattr(args, "pretrained", None)
+    if pretrained is not None and not Path(pretrained).is_file():
+        raise FileNotFoundError(f"--pretrained: no such file: {pretrained}")
+
+
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        cfg = config_from_args(args)
-    except ConfigError as e:
-        print(f"hccepose train: {e}", file=sys.stderr)
-        return 2
+    cfg = config_from_args(args)  # ConfigError is a ValueError: the CLI's one error path reports it
+    check_args(cfg, args)
     from hccepose.train.loop import train
 
-    try:
-        result = train(cfg, resume=bool(args.resume))
-    except (ValueError, FileNotFoundError) as e:
-        print(f"hccepose train: {e}", file=sys.stderr)
-        return 2
+    result = train(cfg, resume=bool(args.resume))
     summary = {"run_dir": str(result.run_dir), "status": result.status, "steps": result.steps,
                "final_loss": result.final_loss, "best_score": result.best_score,
                "last": str(result.last_checkpoint), "best": str(result.best_checkpoint) if result.best_checkpoint

@@ -6,6 +6,7 @@ Every source yields :class:`BoxDetection` records per image; a detector plugs in
 
 from __future__ import annotations
 
+import logging
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -15,6 +16,8 @@ from typing import Protocol
 import numpy as np
 
 from hccepose.bop import BopSplit, load_detections
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -39,9 +42,16 @@ class DetectionFile:
     def __init__(self, path: str | Path, obj_ids: Sequence[int] | None = None, min_score: float = 0.0,
                  top_k_per_object: int | None = None):
         self.name = f"file:{Path(path).name}"
+        self.path = Path(path)
         self._by_image: dict[tuple[int, int], list[BoxDetection]] = defaultdict(list)
-        for det in load_detections(path):
-            if (obj_ids is not None and det.category_id not in obj_ids) or det.score < min_score:
+        dets = load_detections(path)
+        self.n_total, self.n_other_objects = len(dets), 0
+        self._served: set[tuple[int, int]] = set()
+        for det in dets:
+            if obj_ids is not None and det.category_id not in obj_ids:
+                self.n_other_objects += 1
+                continue
+            if det.score < min_score:
                 continue
             if det.bbox[2] <= 0 or det.bbox[3] <= 0:
                 continue
@@ -50,8 +60,21 @@ class DetectionFile:
                 BoxDetection(det.category_id, box, float(det.score), self.name)
             )
         self.top_k = top_k_per_object
+        self.n_kept = sum(len(v) for v in self._by_image.values())
+        if self.n_total and not self.n_kept:
+            log.warning("%s: none of its %d detections is usable (%d are of objects other than %s, the rest "
+                        "below the score threshold or with an empty box): no estimates will be made",
+                        self.path, self.n_total, self.n_other_objects, sorted(obj_ids or []))
+
+    def report_unmatched(self) -> None:
+        """Warn (with the counts) when no detection fell on any image that was processed."""
+        if self.n_kept and not self._served:
+            log.warning("%s: none of its %d usable detections is on an image that was processed (scene_id/"
+                        "image_id match no target image of the split)", self.path, self.n_kept)
 
     def detections(self, scene_id: int, im_id: int, image: np.ndarray | None = None) -> list[BoxDetection]:
+        if (scene_id, im_id) in self._by_image:
+            self._served.add((scene_id, im_id))
         dets = sorted(self._by_image.get((scene_id, im_id), []), key=lambda d: -d.score)
         if self.top_k is None:
             return dets

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from hccepose.bop import BopDataset, load_detections, load_test_targets, read_results_csv
 from hccepose.bop.models_dir import load_models_dir
+from hccepose.core.io import atomic_write_json, atomic_write_text, check_complete, check_plain_name
 from hccepose.evaluate.coords import coordinate_accuracy
 from hccepose.evaluate.runner import compute_target_errors, default_targets, per_estimate_records, pose_scores
 from hccepose.evaluate.segmentation import segmentation_ap
@@ -28,7 +29,16 @@ def evaluate_results(
     coords.{front_2, ..., back_10}, segm.AP, each block also under per_object[obj_id]; plus ``curves``
     (recall vs threshold) and ``estimates`` (per-estimate errors), which :func:`write_scores` stores beside."""
     start = time.perf_counter()
+    check_plain_name(split, "--split")
     dataset = BopDataset(dataset_root)
+    dataset.split(split)  # the split folder must exist
+    check_complete(Path(results_csv).parent, "--results")  # a prediction folder must be whole
+    if coords_dir is not None:
+        if not Path(coords_dir).is_dir():
+            raise FileNotFoundError(f"--coords: no such folder: {coords_dir}")
+        check_complete(Path(coords_dir).parent, "--coords")
+    if segmentation_json is not None:
+        check_complete(Path(segmentation_json).parent, "--segmentation")
     results = read_results_csv(results_csv)
     targets = load_test_targets(targets_json) if targets_json else default_targets(dataset, split)
     if not targets:
@@ -69,12 +79,11 @@ def write_scores(path: str | Path, scores: dict) -> None:
         return value
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     main = {k: v for k, v in scores.items() if k != "estimates"}
-    path.write_text(json.dumps(clean(main), indent=2))
-    if "estimates" in scores:
+    if "estimates" in scores:  # first, so that a scores.json never sits beside older per-estimate errors
         lines = [json.dumps(clean(r)) for r in scores["estimates"]]
-        estimates_path(path).write_text("\n".join(lines) + ("\n" if lines else ""))
+        atomic_write_text(estimates_path(path), "\n".join(lines) + ("\n" if lines else ""))
+    atomic_write_json(path, clean(main))
 
 
 def estimates_path(scores_path: str | Path) -> Path:

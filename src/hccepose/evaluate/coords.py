@@ -6,6 +6,7 @@ are rendered at the same crop under the symmetry-canonical label pose, the frame
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -15,6 +16,8 @@ from hccepose.bop import BopDataset
 from hccepose.bop.coordinate_maps import load_coordinate_maps
 from hccepose.mesh import Mesh
 from hccepose.render import render_labels
+
+log = logging.getLogger(__name__)
 
 THRESHOLDS_PERCENT = (2, 5, 10)
 
@@ -28,11 +31,19 @@ def coordinate_accuracy(
     hits: dict[int, dict[str, np.ndarray]] = {}
     counts: dict[int, int] = {}
     bop_split = dataset.split(split)
-    for path in sorted(Path(maps_dir).glob("*.npz")):
+    files = sorted(Path(maps_dir).glob("*.npz"))
+    if not files:
+        log.warning("%s: no coordinate-maps files (*.npz): the coords block is empty (null)", maps_dir)
+    unmatched = 0
+    for path in files:
         maps = load_coordinate_maps(path)
+        if maps.scene_id not in bop_split.scene_ids or maps.im_id not in bop_split.scene(maps.scene_id).image_ids:
+            unmatched += 1
+            continue
         scene = bop_split.scene(maps.scene_id)
         gts = [gt for gt in scene.gt(maps.im_id) if gt.obj_id == maps.obj_id]
         if not gts or maps.obj_id not in meshes:
+            unmatched += 1
             continue
         K = scene.camera(maps.im_id).K
         centres = [(K @ gt.t)[:2] / (K @ gt.t)[2] for gt in gts]
@@ -49,6 +60,10 @@ def coordinate_accuracy(
             err = np.linalg.norm(pred[valid] - true[valid], axis=1)
             obj_hits[surface] += [np.count_nonzero(err < p / 100.0 * info.diameter) for p in THRESHOLDS_PERCENT]
         counts[maps.obj_id] = counts.get(maps.obj_id, 0) + n
+
+    if files and unmatched == len(files):
+        log.warning("%s: none of its %d coordinate maps matches a GT instance of split %s (scene, image, "
+                    "object): the coords block is empty (null)", maps_dir, len(files), split)
 
     def block(obj_ids: Sequence[int]) -> dict[str, float]:
         total = sum(counts[o] for o in obj_ids)

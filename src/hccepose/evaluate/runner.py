@@ -6,6 +6,7 @@ import logging
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
@@ -34,14 +35,19 @@ class ObjectModel:
     symmetries: tuple[np.ndarray, np.ndarray]  # stacked (S, 3, 3), (S, 3), identity first
 
 
+def models_folder(dataset: BopDataset) -> Path:
+    """Where the evaluation meshes are: models_eval/ when present, else models/."""
+    return dataset.models_eval_dir if dataset.models_eval_dir.is_dir() else dataset.models_dir
+
+
 def load_object_models(dataset: BopDataset, obj_ids: Sequence[int]) -> dict[int, ObjectModel]:
     """Meshes (models_eval/ when present, else models/) with their models_info symmetries."""
-    models_dir = dataset.models_eval_dir if dataset.models_eval_dir.is_dir() else dataset.models_dir
+    models_dir = models_folder(dataset)
     meshes, infos = load_models_dir(models_dir)
     out = {}
     for obj_id in obj_ids:
         if obj_id not in meshes:
-            raise KeyError(f"object {obj_id} has no model in {models_dir}")
+            raise ValueError(f"object {obj_id} has no model in {models_dir}")
         info = infos[obj_id]
         out[obj_id] = ObjectModel(
             mesh=meshes[obj_id],
@@ -94,6 +100,15 @@ def compute_target_errors(
     for r in results:
         by_target[(r.scene_id, r.im_id, r.obj_id)].append(r)
     bop_split = dataset.split(split)
+    check_gt_models(bop_split, targets, dataset)
+    target_keys = {(t.scene_id, t.im_id, t.obj_id) for t in targets}
+    matched = sum(len(v) for k, v in by_target.items() if k in target_keys)
+    if results and matched == 0:
+        log.warning("none of the %d results matches one of the %d targets (scene, image, object): every "
+                    "target counts as missed; check the split, the object ids and the targets file",
+                    len(results), len(targets))
+    elif matched < len(results):
+        log.info("%d of %d results match no target and are ignored", len(results) - matched, len(results))
     out = []
     for target in tqdm(targets, desc="errors", disable=not progress, unit="target"):
         scene = bop_split.scene(target.scene_id)
@@ -143,6 +158,21 @@ def compute_target_errors(
             )
         )
     return out
+
+
+def check_gt_models(bop_split, targets: Sequence[TestTarget], dataset: BopDataset) -> None:
+    """Every GT object in a target image needs a model (VSD and the matching would silently leave it out):
+    ValueError naming the scene_gt.json file, the image and the object."""
+    from hccepose.bop.models_dir import find_model_files
+
+    model_ids = set(find_model_files(models_folder(dataset)))
+    for scene_id, im_id in sorted({(t.scene_id, t.im_id) for t in targets}):
+        scene = bop_split.scene(scene_id)
+        for gt_id, gt in enumerate(scene.gt(im_id)):
+            if gt.obj_id not in model_ids:
+                raise ValueError(f"{scene.path / 'scene_gt.json'}: image {im_id}, instance {gt_id}: object "
+                                 f"{gt.obj_id} has no model in {models_folder(dataset)} (models: "
+                                 f"{sorted(model_ids)})")
 
 
 def pose_scores(targets: Sequence[matching.TargetErrors], with_vsd: bool = True) -> dict:

@@ -27,6 +27,7 @@ from hccepose.bop import (
     write_results_csv,
 )
 from hccepose.bop.coordinate_maps import CoordinateMaps, coordinate_maps_name, save_coordinate_maps
+from hccepose.core.io import atomic_write_json, atomic_write_text, check_plain_name, prepare_output_folder
 from hccepose.detect.boxes import BoxDetection, DetectionFile, DetectionSource, GTBoxes
 from hccepose.inference.estimator import STAGES, Estimator, PoseEstimate
 
@@ -51,12 +52,21 @@ def _mask_bbox(mask: np.ndarray) -> list[float]:
     return [float(xs.min()), float(ys.min()), float(xs.max() - xs.min()), float(ys.max() - ys.min())]
 
 
-class PredictionWriter:
-    """Collects estimates image by image and writes the output files."""
+#: the command name in the marker of a prediction folder (core.io.OWNED_MARKER)
+MADE_BY = "hccepose predict"
+#: the files of a prediction folder besides the results CSV; run.json is written last, with "complete": true
+OUTPUT_FILES = ("run.json", "timings.json", "estimates.jsonl", "segmentation.json", "coords")
 
-    def __init__(self, out_dir: Path, save_coords: bool = True):
+
+class PredictionWriter:
+    """Collects estimates image by image and writes the output files. The folder is prepared first: the
+    files of an earlier predict there are removed (only those, by its marker), a folder holding files of the
+    same names that predict did not write is refused; run.json is written last and marks the folder complete."""
+
+    def __init__(self, out_dir: Path, save_coords: bool = True, csv_name: str | None = None):
         self.out_dir = Path(out_dir)
-        self.out_dir.mkdir(parents=True, exist_ok=True)
+        files = list(OUTPUT_FILES) + ([csv_name] if csv_name else [])
+        prepare_output_folder(self.out_dir, MADE_BY, files, "run.json", "predict --out")
         self.save_coords = save_coords
         self.results: list[PoseResult] = []
         self.segmentations: list[Detection] = []
@@ -108,13 +118,12 @@ class PredictionWriter:
         write_results_csv(csv_path, self.results)
         segm_path = self.out_dir / "segmentation.json"
         save_detections(segm_path, self.segmentations)
-        with open(self.out_dir / "estimates.jsonl", "w") as f:
-            for record in self.records:
-                f.write(json.dumps(record) + "\n")
+        atomic_write_text(self.out_dir / "estimates.jsonl", "".join(json.dumps(r) + "\n" for r in self.records))
         timings = {**self.timings(), "n_images": len(self.stage_ms["image"]), "n_estimates": len(self.records),
                    "n_failed_images": n_failed_images}
-        (self.out_dir / "timings.json").write_text(json.dumps(timings, indent=2))
-        (self.out_dir / "run.json").write_text(json.dumps({**run_meta, "results_csv": csv_name}, indent=2))
+        atomic_write_json(self.out_dir / "timings.json", timings)
+        # last: the flag that the folder is whole (eval and report refuse a folder without it)
+        atomic_write_json(self.out_dir / "run.json", {**run_meta, "results_csv": csv_name, "complete": True})
         return PredictSummary(self.out_dir, csv_path, segm_path, timings["n_images"], len(self.records),
                               n_failed_images, timings)
 
@@ -138,15 +147,24 @@ def predict_split(
     """Estimate poses for every target image of a split; boxes from a detection file or the GT (oracle)."""
     if (detections is None) == (not gt_boxes):
         raise ValueError("give exactly one box source: detections=FILE or gt_boxes=True")
+    check_plain_name(split, "--split")
+    check_plain_name(method, "--method")
+    if max_images is not None and (isinstance(max_images, bool) or max_images < 1):
+        raise ValueError(f"--max-images: must be >= 1 (leave it out for all images), got {max_images}")
     dataset = BopDataset(dataset_root)
     bop_split = dataset.split(split)
+    dataset_name = "".join(ch for ch in Path(dataset_root).resolve().name if ch.isalnum()) or "dataset"
+    csv_name = results_filename(method, dataset_name, bop_split.split, bop_split.split_type)  # checks --method
     estimator = estimator or Estimator.from_checkpoints(checkpoints, device=device, strategy=strategy)
     obj_ids = estimator.obj_ids
     source: DetectionSource = (GTBoxes(bop_split, obj_ids) if gt_boxes else DetectionFile(detections, obj_ids))
     images = _target_images(dataset, split, targets_json, obj_ids)
+    if not images:
+        log.warning("no image of split %s has a target of the checkpoints' objects %s: 0 images to process",
+                    split, obj_ids)
     if max_images is not None:
         images = images[:max_images]
-    writer = PredictionWriter(Path(out_dir), save_coords=save_coords)
+    writer = PredictionWriter(Path(out_dir), save_coords=save_coords, csv_name=csv_name)
     failed = 0
     for scene_id, im_id in tqdm(images, desc="predict", unit="img", disable=not progress):
         scene = bop_split.scene(scene_id)
@@ -160,8 +178,8 @@ def predict_split(
             continue
         estimates = estimator.estimate(image, K, source.detections(scene_id, im_id, image))
         writer.add_image(scene_id, im_id, K, estimates, time.perf_counter() - start)
-    dataset_name = "".join(ch for ch in Path(dataset_root).resolve().name if ch.isalnum()) or "dataset"
-    csv_name = results_filename(method, dataset_name, bop_split.split, bop_split.split_type)
+    if hasattr(source, "report_unmatched"):
+        source.report_unmatched()
     meta = {"method": method, "dataset": str(dataset_root), "split": split, "checkpoints": [str(c) for c in
             checkpoints], "detections": source.name, "device": device, "strategy": strategy, "obj_ids": obj_ids,
             "scheme": {o: n.scheme for o, n in estimator.networks.items()},
@@ -189,15 +207,21 @@ def predict_image(image_path: str | Path, K: np.ndarray, boxes: Sequence[BoxDete
     """One image file with given boxes; writes the same files (scene_id = im_id = 0)."""
     from hccepose.bop import read_rgb
 
-    estimator = Estimator.from_checkpoints(checkpoints, device=device)
+    check_plain_name(method, "--method")
+    csv_name = results_filename(method, "image", "test")
     image = read_rgb(image_path)
-    writer = PredictionWriter(Path(out_dir))
+    estimator = Estimator.from_checkpoints(checkpoints, device=device)
+    unknown = sorted({b.obj_id for b in boxes} - set(estimator.obj_ids))
+    if unknown:
+        log.warning("%d of %d boxes are of objects %s that no checkpoint covers (checkpoints: %s); they are "
+                    "ignored", sum(b.obj_id in unknown for b in boxes), len(boxes), unknown, estimator.obj_ids)
+    writer = PredictionWriter(Path(out_dir), csv_name=csv_name)
     start = time.perf_counter()
     estimates = estimator.estimate(image, K, boxes)
     writer.add_image(0, 0, K, estimates, time.perf_counter() - start)
     meta = {"method": method, "image": str(image_path), "checkpoints": [str(c) for c in checkpoints],
             "detections": "given boxes", "device": device}
-    return writer.finish(results_filename(method, "image", "test"), meta)
+    return writer.finish(csv_name, meta)
 
 
 def load_boxes_file(path: str | Path) -> list[BoxDetection]:

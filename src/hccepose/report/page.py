@@ -27,6 +27,7 @@ import numpy as np
 from hccepose.bop import BopDataset, ModelInfo
 from hccepose.bop.models_dir import find_model_files
 from hccepose.core.geometry import CropBox, crop_affine, crop_camera, project
+from hccepose.core.io import OWNED_MARKER, atomic_write, atomic_write_text, check_complete, mark_owned
 from hccepose.evaluate.api import estimates_path
 from hccepose.mesh import compute_model_info, load_mesh
 from hccepose.report import viz
@@ -52,6 +53,9 @@ CURVES = (
     ("mspd", "MSPD", "threshold (px at 640 px width)"), ("add_s_mm", "ADD(-S)", "threshold (mm)"),
 )
 STAGE_ORDER = ("crop", "network", "decode", "pnp", "image")
+
+#: the command name in the marker of a report folder (core.io.OWNED_MARKER)
+MADE_BY = "hccepose report"
 
 CSS = """
 body { font-family: sans-serif; margin: 1.5em; color: #222; }
@@ -97,6 +101,22 @@ def _read_jsonl(path: Path) -> list[dict]:
     return records
 
 
+def inside(folder: Path, relative: object) -> Path | None:
+    """``folder / relative`` when ``relative`` is a relative path that stays inside ``folder`` (no ``..``
+    out of it, not absolute, no link leading out), else None: paths read from a file never escape it."""
+    if not isinstance(relative, str) or not relative or "\0" in relative:
+        return None
+    rel = Path(relative)
+    if rel.is_absolute() or ".." in rel.parts:
+        return None
+    path = folder / rel
+    try:
+        path.resolve().relative_to(folder.resolve())
+    except (ValueError, OSError):
+        return None
+    return path
+
+
 def resolve_scores_path(pred_dir: Path, scores_path: str | Path | None) -> Path:
     """The scores file: the one given, else PRED_DIR/scores.json, else PRED_DIR/../scores.json."""
     if scores_path is not None:
@@ -135,6 +155,7 @@ def load_inputs(pred_dir: str | Path, scores_path: str | Path | None = None, dat
     pred_dir = Path(pred_dir)
     if not pred_dir.is_dir():
         raise FileNotFoundError(f"prediction folder not found: {pred_dir}")
+    check_complete(pred_dir, "report")
     path = resolve_scores_path(pred_dir, scores_path)
     inputs = ReportInputs(pred_dir, path, _read_json(path, "scores file"))
     errors_path = estimates_path(path)
@@ -305,8 +326,7 @@ def plot_curves(curves: dict, path: Path) -> Path | None:
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png"))
     return path
 
 
@@ -456,7 +476,10 @@ def _strip(inputs: ReportInputs, est: dict, obj_id: int, models: _Models | None,
     coords_file = est.get("coords_file")
     if not coords_file:
         return _note("no coordinate maps saved for this estimate (predict --no-coords): no code-map strip")
-    npz = inputs.pred_dir / coords_file
+    npz = inside(inputs.pred_dir, coords_file)
+    if npz is None:
+        return _note(f"coordinate maps path {str(coords_file)!r} is not a file inside the prediction folder: "
+                     f"not read, no code-map strip")
     try:
         with np.load(npz) as data:
             mask = data["mask"].astype(bool)
@@ -601,7 +624,10 @@ def write_report(pred_dir: str | Path, scores_path: str | Path | None = None, da
     PRED_DIR/report). Raises FileNotFoundError when the folder or the scores file is missing."""
     inputs = load_inputs(pred_dir, scores_path, dataset, split)
     out = Path(out_dir) if out_dir is not None else inputs.pred_dir / "report"
-    out.mkdir(parents=True, exist_ok=True)
+    if (out / "index.html").is_file() and not (out / OWNED_MARKER).is_file():
+        raise FileExistsError(f"report --out: {out} holds an index.html that hccepose did not write (no "
+                              f"{OWNED_MARKER}); refusing to overwrite it: choose another --out")
+    mark_owned(out, MADE_BY)
     title = f"hccepose report: {inputs.pred_dir.resolve().name}"
     now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     body = [
@@ -619,6 +645,6 @@ def write_report(pred_dir: str | Path, scores_path: str | Path | None = None, da
             f"<title>{_esc(title)}</title>\n<style>{CSS}</style>\n</head>\n<body>\n"
             + "\n".join(body) + "\n</body>\n</html>\n")
     index = out / "index.html"
-    index.write_text(page, encoding="utf-8")
+    atomic_write_text(index, page)
     return index
 

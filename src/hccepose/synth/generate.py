@@ -39,6 +39,8 @@ from hccepose.bop import (
 )
 from hccepose.bop.images import DEPTH_MAX
 from hccepose.bop.models_dir import load_models_dir, write_models_dir
+from hccepose.bop.scene_files import load_camera_json
+from hccepose.core.io import check_plain_name, is_owned, mark_owned, remove_owned
 from hccepose.mesh import Mesh
 from hccepose.render import render_rgb
 from hccepose.synth.annotate import ImageAnnotation, annotate_image, projected_window
@@ -57,6 +59,12 @@ log = logging.getLogger(__name__)
 
 #: BOP19 test targets are the objects with at least this visible fraction
 TEST_TARGET_MIN_VISIB = 0.1
+
+
+#: the command name in the marker of the folders synth makes (core.io.OWNED_MARKER)
+MADE_BY = "hccepose synth"
+#: the largest image side (8K): larger images would allocate gigabytes per render
+MAX_IMAGE_SIDE = 8192
 
 
 class SynthError(RuntimeError):
@@ -105,11 +113,16 @@ class SynthConfig:
 
         need((self.models_dir is None) != (not self.objects), "models_dir",
              "give exactly one of models_dir (--models) and objects (--objects)")
-        need(bool(self.split) and "/" not in self.split, "split", "must be a folder name like train_pbr or test")
+        try:
+            check_plain_name(self.split, "SynthConfig.split")
+        except ValueError:
+            need(False, "split", "must be a plain folder name like train_pbr or test (no '/', '.', '..')")
         for name in ("scenes", "images_per_scene", "width", "height", "supersample", "workers",
                      "max_camera_tries", "max_layout_tries"):
             v = getattr(self, name)
             need(isinstance(v, int) and not isinstance(v, bool) and v >= 1, name, "must be an integer >= 1")
+        for name in ("width", "height"):
+            need(getattr(self, name) <= MAX_IMAGE_SIDE, name, f"must be <= {MAX_IMAGE_SIDE} pixels")
         need(isinstance(self.seed, int) and self.seed >= 0, "seed", "must be an integer >= 0")
         need(isinstance(self.distractors, int) and self.distractors >= 0, "distractors", "must be an integer >= 0")
         need(isinstance(self.first_scene_id, int) and self.first_scene_id >= 0, "first_scene_id", "must be >= 0")
@@ -385,17 +398,29 @@ def _run_pool(ctx: _Context, scene_ids: list[int], bar: tqdm) -> list[_SceneResu
 def _prepare_output(cfg: SynthConfig, meshes: dict[int, Mesh], infos: dict[int, ModelInfo], K: np.ndarray) -> Path:
     out = Path(cfg.out)
     split_dir = out / cfg.split
-    if split_dir.exists() and any(split_dir.iterdir()):
+    if split_dir.exists() and (not split_dir.is_dir() or any(split_dir.iterdir())):
         if not cfg.overwrite:
             raise FileExistsError(f"{split_dir} exists and is not empty; pass --overwrite (overwrite=True) "
                                   f"to replace it")
-        shutil.rmtree(split_dir)
-    split_dir.mkdir(parents=True, exist_ok=True)
+        remove_owned(split_dir, "--overwrite")  # only a split folder synth made (it carries the marker)
+    targets = out / "test_targets_bop19.json"
+    if cfg.is_test and targets.is_file() and not is_owned(out):
+        raise FileExistsError(f"{targets} exists and was not written by hccepose (the dataset root carries no "
+                              f"marker); refusing to overwrite it: write the test split into another --out")
+    if not out.exists() or (out.is_dir() and not any(out.iterdir())):
+        mark_owned(out, MADE_BY, what="dataset")  # a dataset root synth creates is its own
+    mark_owned(split_dir, MADE_BY, what="split", split=cfg.split, seed=cfg.seed)
     for name in ("models", "models_eval"):  # the BOP toolkit evaluates with models_eval/
         folder = out / name
         if cfg.models_dir is None or Path(cfg.models_dir).resolve() != folder.resolve():
             write_models_dir(folder, meshes, infos)
-    write_camera_json(out / "camera.json", CameraInfo(K, cfg.depth_scale, width=cfg.width, height=cfg.height))
+    camera = CameraInfo(K, cfg.depth_scale, width=cfg.width, height=cfg.height)
+    if (out / "camera.json").is_file() and not is_owned(out):
+        old = load_camera_json(out / "camera.json")
+        if (old.width, old.height) != (cfg.width, cfg.height) or not np.allclose(old.K, K):
+            raise FileExistsError(f"{out / 'camera.json'} (not written by hccepose) has another camera "
+                                  f"({old.width}x{old.height}); refusing to overwrite it: write into another --out")
+    write_camera_json(out / "camera.json", camera)
     return split_dir
 
 

@@ -1,0 +1,62 @@
+"""Argument checks shared by the subcommands, run before any expensive work (argparse ``type=`` functions
+raise ``argparse.ArgumentTypeError``, so a bad value is one line naming the argument)."""
+
+from __future__ import annotations
+
+import argparse
+
+from hccepose.core.devices import check_device  # noqa: F401 (re-exported for the subcommands)
+
+#: the largest image side accepted by ``synth`` / ``demo`` (8K); a larger one would allocate gigabytes
+MAX_IMAGE_SIDE = 8192
+
+
+def _number(text: str, kind: type) -> int | float:
+    try:
+        value = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, got {text!r}") \
+            from None
+    if kind is float and value != value or value in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """An integer >= 1."""
+    value = int(_number(text, int))
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {value}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    """An integer >= 0."""
+    value = int(_number(text, int))
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {value}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0."""
+    value = float(_number(text, float))
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {value}")
+    return value
+
+
+def image_side(text: str) -> int:
+    """An image width/height in pixels: 8 .. MAX_IMAGE_SIDE."""
+    value = int(_number(text, int))
+    if not 8 <= value <= MAX_IMAGE_SIDE:
+        raise argparse.ArgumentTypeError(f"must be between 8 and {MAX_IMAGE_SIDE} pixels, got {value}")
+    return value
+
+
+def fraction(text: str) -> float:
+    """A number in [0, 1]."""
+    value = float(_number(text, float))
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {value}")
+    return value
