@@ -10,7 +10,12 @@
 - ``loader_over_train``: loader samples/s (2 workers) / resnet34 training samples/s; > 1 means the loader keeps up.
 - ``adam_step_ms``: one Adam step of the lite network's parameters, PyTorch's per-tensor loop (the baseline)
   against the fused kernel that training uses, and the ``speedup``.
-- ``cpu_bf16``: on a CPU with native bfloat16 (``hccepose.train.loop.cpu_has_fast_bf16``), the same network steps
+- ``contention`` (CPU): lite training steps/s with 0, 1 and 2 competing CPU-bound processes (busy loops, one per
+  core they take), with 1 and 2 torch threads, each in its own subprocess for ``--contention-seconds``;
+  ``ratio_to_idle`` is each figure over the same thread count's idle figure. This is what a laptop or a shared
+  machine does to a training run: OpenMP threads that spin-wait for each other collapse when one of them is
+  descheduled.
+- ``cpu_bf16``: on a CPU with native bfloat16 (``hccepose.train.precision.cpu_has_fast_bf16``), the same network steps
   under bfloat16 autocast (what ``amp`` does in training there) and ``speedup`` over float32 in the same run.
 
 Usage: ``python benchmarks/train_speed.py [--batch-size 8] [--iterations 3] [--device cpu]
@@ -29,17 +34,20 @@ import time
 from pathlib import Path
 
 PRESET_NAMES = ("resnet34", "effnet-b4", "small", "lite")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # tests/tiny.py: the tiny dataset
 
 
 def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
 
 
-def bench_network(preset: str, batch_size: int, iterations: int, device_name: str, cpu_amp: bool = False) -> dict:
+def bench_network(preset: str, batch_size: int, iterations: int, device_name: str, cpu_amp: bool = False,
+                  seconds: float | None = None) -> dict:
+    """Training samples/s of one preset; with ``seconds``, as many steps as fit in that time instead."""
     import torch
 
     from hccepose.model import PRESETS, HierarchicalLoss, build_network
-    from hccepose.train.loop import adam_optimizer, autocast_context
+    from hccepose.train.precision import adam_optimizer, autocast_context
 
     device = torch.device(device_name)
     cfg = PRESETS[preset]
@@ -70,8 +78,14 @@ def bench_network(preset: str, batch_size: int, iterations: int, device_name: st
     if device.type == "cuda":
         torch.cuda.synchronize(device)
     t0 = time.perf_counter()
-    for _ in range(iterations):
-        step()
+    if seconds is None:
+        for _ in range(iterations):
+            step()
+    else:
+        iterations = 0
+        while time.perf_counter() - t0 < seconds:
+            step()
+            iterations += 1
     if device.type == "cuda":
         torch.cuda.synchronize(device)
     dt = time.perf_counter() - t0
@@ -80,6 +94,29 @@ def bench_network(preset: str, batch_size: int, iterations: int, device_name: st
             "seconds_per_step": round(dt / iterations, 4), "samples_per_s": round(batch_size * iterations / dt, 3),
             "peak_memory_mb": round(peak, 1), "memory_kind": "cuda_max_allocated" if device.type == "cuda"
             else "cpu_peak_rss_growth", "parameters_m": round(sum(p.numel() for p in net.parameters()) / 1e6, 2)}
+
+
+def _busy_loop() -> None:
+    while True:
+        pass
+
+
+def bench_contention(threads: int, competitors: int, seconds: float, batch_size: int) -> dict:
+    """Lite training steps/s for ``seconds`` with ``threads`` torch threads beside ``competitors`` busy loops."""
+    import multiprocessing as mp
+
+    busy = [mp.get_context("spawn").Process(target=_busy_loop, daemon=True) for _ in range(competitors)]
+    for proc in busy:
+        proc.start()
+    try:
+        cmd = [sys.executable, __file__, "--one", "lite", "--batch-size", str(batch_size), "--seconds",
+               str(seconds), "--threads", str(threads)]
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    finally:
+        for proc in busy:
+            proc.terminate()
+    record = json.loads(out.strip().splitlines()[-1])
+    return {"threads": threads, "competitors": competitors, "steps_per_s": round(1.0 / record["seconds_per_step"], 3)}
 
 
 def bench_adam(device_name: str, steps: int = 50) -> dict:
@@ -145,13 +182,22 @@ def main() -> None:
     ap.add_argument("--presets", nargs="+", choices=PRESET_NAMES, default=list(PRESET_NAMES))
     ap.add_argument("--one", help=argparse.SUPPRESS)  # internal: one preset in this process
     ap.add_argument("--cpu-amp", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--seconds", type=float, help=argparse.SUPPRESS)  # internal: time-boxed steps
+    ap.add_argument("--threads", type=int, help="torch threads (default: torch's)")
+    ap.add_argument("--contention-seconds", type=float, default=20.0,
+                    help="seconds per contention cell (0: skip the contention measurement)")
     args = ap.parse_args()
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
     if args.one:
-        print(json.dumps(bench_network(args.one, args.batch_size, args.iterations, args.device, args.cpu_amp)))
+        print(json.dumps(bench_network(args.one, args.batch_size, args.iterations, args.device, args.cpu_amp,
+                                       args.seconds)))
         return
     import torch
 
-    from hccepose.train.loop import cpu_has_fast_bf16
+    from hccepose.train.precision import cpu_has_fast_bf16
 
     def run_one(preset: str, cpu_amp: bool = False) -> dict:
         cmd = [sys.executable, __file__, "--one", preset, "--batch-size", str(args.batch_size),
@@ -170,6 +216,12 @@ def main() -> None:
             bf16 = run_one(preset, cpu_amp=True)
             bf16["speedup"] = round(bf16["samples_per_s"] / result["networks"][preset]["samples_per_s"], 2)
             result["cpu_bf16"][preset] = bf16
+    if args.device == "cpu" and args.contention_seconds > 0:
+        cells = [bench_contention(th, k, args.contention_seconds, 16) for th in (1, 2) for k in (0, 1, 2)]
+        idle = {c["threads"]: c["steps_per_s"] for c in cells if c["competitors"] == 0}
+        for c in cells:
+            c["ratio_to_idle"] = round(c["steps_per_s"] / idle[c["threads"]], 3)
+        result["contention"] = cells
     from tiny import tiny_dataset
 
     with tempfile.TemporaryDirectory() as tmp:

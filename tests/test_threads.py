@@ -1,0 +1,102 @@
+"""core.threads: --threads parsing and the governor that picks the faster thread count under load."""
+
+from __future__ import annotations
+
+import logging
+
+import pytest
+
+from hccepose.core.threads import ThreadGovernor, parse_threads, set_threads, usable_cores
+
+
+class FakeMachine:
+    """A loop whose step time depends on the thread count and on whether other processes load the CPU:
+    idle, 2 threads take 1.0 s and 1 thread 1.6 s; loaded, 2 threads take 5.0 s and 1 thread 2.4 s."""
+
+    def __init__(self) -> None:
+        self.now, self.threads, self.loaded, self.applied = 0.0, None, False, []
+
+    def apply(self, n: int) -> int:
+        self.threads = n
+        self.applied.append(n)
+        return n
+
+    def clock(self) -> float:
+        return self.now
+
+    def step(self) -> None:
+        table = {(2, False): 1.0, (1, False): 1.6, (2, True): 5.0, (1, True): 2.4}
+        self.now += table[(self.threads, self.loaded)]
+
+
+def run(gov: ThreadGovernor, machine: FakeMachine, seconds: float) -> dict[int, float]:
+    """Step for ``seconds`` of fake time; returns the time spent per thread count."""
+    spent = {1: 0.0, 2: 0.0}
+    end = machine.now + seconds
+    while machine.now < end:
+        before, n = machine.now, machine.threads
+        machine.step()
+        spent[n] += machine.now - before
+        gov.step_done()
+    return spent
+
+
+def governor(machine: FakeMachine, **kw) -> ThreadGovernor:
+    return ThreadGovernor(cores=2, window_s=10.0, reprobe_s=120.0, apply=machine.apply, clock=machine.clock, **kw)
+
+
+def test_governor_keeps_all_cores_on_an_idle_machine():
+    m = FakeMachine()
+    gov = governor(m)
+    spent = run(gov, m, 600.0)
+    assert m.applied[0] == 2 and gov.threads == 2
+    assert spent[2] / 600.0 > 0.85  # probes of one thread are short and rare
+    assert gov.summary()["steps_per_s"] == {"1": pytest.approx(1 / 1.6, rel=0.1), "2": pytest.approx(1.0, rel=0.1)}
+
+
+def test_governor_moves_to_one_thread_when_the_machine_gets_busy_and_back_when_it_is_idle(caplog):
+    m = FakeMachine()
+    gov = governor(m)
+    run(gov, m, 100.0)
+    assert gov.threads == 2
+    m.loaded = True
+    with caplog.at_level(logging.WARNING, logger="hccepose.core.threads"):
+        spent = run(gov, m, 600.0)
+    assert gov.threads == 1 and spent[1] / 600.0 > 0.8
+    assert any("compete for the CPU" in r.message for r in caplog.records)
+    m.loaded = False
+    spent = run(gov, m, 600.0)
+    assert gov.threads == 2 and spent[2] > spent[1]
+
+
+def test_fixed_thread_count_never_changes_but_still_warns(caplog):
+    m = FakeMachine()
+    gov = governor(m, fixed=2)
+    run(gov, m, 50.0)
+    m.loaded = True
+    with caplog.at_level(logging.WARNING, logger="hccepose.core.threads"):
+        run(gov, m, 200.0)
+    assert m.applied == [2] and not gov.adaptive
+    assert [r.message for r in caplog.records if "compete" in r.message]
+
+
+@pytest.mark.parametrize("value, expected", [("auto", None), (None, None), ("AUTO", None), ("3", 3), (1, 1)])
+def test_parse_threads(value, expected):
+    assert parse_threads(value) == expected
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "two", "1.5", 2.5])
+def test_parse_threads_rejects_bad_values(value):
+    with pytest.raises(ValueError, match="--threads"):
+        parse_threads(value)
+
+
+def test_set_threads_sets_torch():
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        assert set_threads(1) == 1 and torch.get_num_threads() == 1
+    finally:
+        set_threads(before)
+    assert usable_cores() >= 1
