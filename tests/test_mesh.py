@@ -166,7 +166,8 @@ def test_models_dir_round_trip(tmp_path):
     sphere = _sphere(25.0, 2)
     infos = {3: compute_model_info(box, [np.diag([1.0, -1.0, -1.0, 1.0])]), 7: compute_model_info(sphere)}
     write_models_dir(tmp_path, {3: box, 7: sphere}, infos)
-    assert sorted(p.name for p in tmp_path.iterdir() if p.name != ".hccepose-owned") == ["models_info.json", "obj_000003.ply", "obj_000007.ply"]
+    names = sorted(p.name for p in tmp_path.iterdir() if p.name != ".hccepose-owned")
+    assert names == ["models_info.json", "obj_000003.ply", "obj_000007.ply"]
     meshes, loaded = load_models_dir(tmp_path)
     assert sorted(meshes) == [3, 7] and sorted(loaded) == [3, 7]
     np.testing.assert_array_equal(meshes[3].vertices, box.vertices)

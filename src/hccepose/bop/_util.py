@@ -86,7 +86,10 @@ def as_float(value: Any, name: str, where: str, finite: bool = True) -> float:
     """A number field (int or float, not bool); NaN/inf rejected when ``finite``."""
     if isinstance(value, bool) or not isinstance(value, _NUMBER):
         raise BopFormatError(f"{where}: field '{name}' must be a number, got {value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:
+        raise BopFormatError(f"{where}: field '{name}' is too large: {value!r:.40}") from None
     if finite and not math.isfinite(v):
         raise BopFormatError(f"{where}: field '{name}' is {v} (NaN/inf not allowed)")
     return v
@@ -111,7 +114,10 @@ def as_floats(value: Any, n: int, name: str, where: str) -> np.ndarray:
     for v in value:
         if isinstance(v, bool) or not isinstance(v, _NUMBER):
             raise BopFormatError(f"{where}: field '{name}' must hold numbers only, got {v!r}")
-    arr = np.array(value, dtype=np.float64)
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except OverflowError:
+        raise BopFormatError(f"{where}: field '{name}' holds a number too large for a float") from None
     if not np.isfinite(arr).all():
         raise BopFormatError(f"{where}: field '{name}' contains NaN/inf: {value}")
     return arr
