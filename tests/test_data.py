@@ -252,3 +252,12 @@ def test_augmentation_ops_fire_independently():
     assert abs(counts["MotionBlur"] / n - 0.2) < 0.1
     assert abs(counts["CoarseDropout"] / n - 0.4) < 0.1
     assert abs(counts["InvertImg"] / n - 0.4) < 0.1
+
+
+def test_crop_settings_defaults_are_the_train_configs():
+    """CropSettings owns plain defaults (data does not import the config); they are TrainConfig's."""
+    from hccepose.config import TrainConfig
+
+    data, cfg = CropSettings(), TrainConfig()
+    for name in ("crop_scale", "dzi", "dzi_shift", "dzi_scale", "augment", "augment_p", "cache_images"):
+        assert getattr(data, name) == getattr(cfg, name), name

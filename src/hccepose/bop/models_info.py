@@ -10,7 +10,6 @@ from hccepose.bop._util import (
     as_float,
     as_floats,
     check_finite,
-    floats_list,
     get_field,
     int_key,
     read_json,
@@ -84,21 +83,11 @@ def save_models_info(path: str | Path, infos: dict[int, ModelInfo]) -> None:
     out: dict[str, dict] = {}
     for obj_id, info in sorted(infos.items()):
         where = f"{path}: object {obj_id}"
-        entry: dict = {"diameter": float(info.diameter)}
         check_finite(np.array([info.diameter]), "diameter", where)
         check_finite(info.min_xyz, "min_xyz", where)
         check_finite(info.size_xyz, "size_xyz", where)
         for S in info.symmetries_discrete:
             check_finite(S, "symmetries_discrete", where)
         validate_model_info(info, where)
-        for a, lo, size in zip(_AXES, info.min_xyz, info.size_xyz):
-            entry[f"min_{a}"] = float(lo)
-            entry[f"size_{a}"] = float(size)
-        if info.symmetries_discrete:
-            entry["symmetries_discrete"] = [floats_list(s) for s in info.symmetries_discrete]
-        if info.symmetries_continuous:
-            entry["symmetries_continuous"] = [
-                {"axis": floats_list(s.axis), "offset": floats_list(s.offset)} for s in info.symmetries_continuous
-            ]
-        out[str(int(obj_id))] = entry
+        out[str(int(obj_id))] = info.to_dict()  # the one serialiser of a ModelInfo (checkpoints store the same)
     write_json(path, out)

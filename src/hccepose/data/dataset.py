@@ -7,10 +7,11 @@ matter which worker makes it or in which order. Index the dataset with an int (e
 
 Sample (a dict of tensors; ``S`` = input size, ``h = w`` = output size, ``C`` = code channels per surface):
 
-- ``image`` float32 [3, S, S], ImageNet-normalised (:func:`hccepose.model.network.normalise_images`);
+- ``image`` float32 [3, S, S], ImageNet-normalised (:func:`hccepose.core.images.normalise_images`);
 - ``mask`` float32 [h, w] in {0, 1}: the rendered silhouette AND the dataset's mask_visib (the visible mask);
 - ``front_codes`` / ``back_codes`` float32 [C, h, w]: ``codec.encode(normalise(xyz))`` inside the rendered
-  silhouette, 0 outside; ``front_xyz`` / ``back_xyz`` float32 [3, h, w] the normalised coordinates;
+  silhouette, 0 outside (:func:`encode_labels`; the inverse: :func:`hccepose.model.decode.decode_output`);
+  ``front_xyz`` / ``back_xyz`` float32 [3, h, w] the normalised coordinates;
   ``label_mask`` float32 [h, w] the rendered silhouette (where the codes are defined);
 - ``meta``: ``scene_id``, ``im_id``, ``gt_id``, ``obj_id`` (int64), ``index``, ``epoch``, ``K`` [3, 3],
   ``crop`` [3] = (cx, cy, side), ``R`` [3, 3], ``t`` [3] (float64; the GT pose, not the label pose).
@@ -36,14 +37,15 @@ from torch.utils.data import Dataset
 
 from hccepose.bop.errors import BopFormatError
 from hccepose.bop.images import read_mask, read_rgb
-from hccepose.config import TrainConfig
 from hccepose.core import codec
+from hccepose.core.crops import warp_image, warp_mask
+from hccepose.core.geometry import CropBox
+from hccepose.core.images import normalise_images
 from hccepose.core.model_info import ModelInfo
 from hccepose.data.augment import augment, build_augmentation
-from hccepose.data.crops import dzi_crop, warp_image, warp_mask
+from hccepose.data.crops import dzi_crop
 from hccepose.data.instances import TrainInstance
 from hccepose.mesh import Mesh
-from hccepose.model.network import normalise_images
 from hccepose.render import render_labels
 
 log = logging.getLogger(__name__)
@@ -51,19 +53,35 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class CropSettings:
-    """How crops are made: sizes, codec, DZI jitter and augmentation (training) or neither (validation)."""
+    """How crops are made: sizes, codec, DZI jitter and augmentation (training) or neither (validation).
+
+    The defaults are the paper's, the same as ``TrainConfig``'s (a test holds them equal); a training run
+    builds its settings from its config (``hccepose.train.setup.crop_settings``)."""
 
     input_size: int = 256
     output_size: int = 128
     scheme: str = "hcce"
     levels: int = 8
-    crop_scale: float = TrainConfig.crop_scale  # the data defaults are TrainConfig's (one source)
-    dzi: bool = TrainConfig.dzi
-    dzi_shift: float = TrainConfig.dzi_shift
-    dzi_scale: tuple[float, float] = TrainConfig.dzi_scale
-    augment: bool = TrainConfig.augment
-    augment_p: float = TrainConfig.augment_p
-    cache_images: bool = TrainConfig.cache_images
+    crop_scale: float = 1.5
+    dzi: bool = True
+    dzi_shift: float = 0.25
+    dzi_scale: tuple[float, float] = (0.75, 1.25)
+    augment: bool = True
+    augment_p: float = 0.8
+    cache_images: bool = False
+
+
+def encode_labels(front_xyz: np.ndarray, back_xyz: np.ndarray, silhouette: np.ndarray, info: ModelInfo,
+                  scheme: str, levels: int) -> tuple[np.ndarray, np.ndarray]:
+    """The network targets of rendered front/back coordinates (mm, [h, w, 3]) inside ``silhouette`` [h, w]:
+    (normalised coordinates [2, h, w, 3], codes [2, h, w, C]) for (front, back), both 0 outside it.
+
+    The inverse is :func:`hccepose.model.decode.decode_output` on the codes' logits (to the codec's
+    quantisation)."""
+    sil = np.asarray(silhouette, dtype=bool)[..., None]
+    xyz = [np.where(sil, codec.normalise(np.asarray(m, np.float64), info), 0.0) for m in (front_xyz, back_xyz)]
+    codes = [np.where(sil, codec.encode(x, scheme, levels), 0.0) for x in xyz]
+    return np.stack(xyz), np.stack(codes)
 
 
 class CropDataset(Dataset):
@@ -123,7 +141,7 @@ class CropDataset(Dataset):
         """The generator of sample (epoch, index)."""
         return np.random.default_rng([self.seed, int(epoch), int(index)])
 
-    def crop_box(self, index: int, epoch: int = 0):
+    def crop_box(self, index: int, epoch: int = 0) -> tuple[CropBox, np.random.Generator | None]:
         """The CropBox sample (epoch, index) uses (jittered when DZI is on)."""
         s = self.settings
         rng = self.rng(index, epoch) if s.dzi else None
@@ -144,9 +162,7 @@ class CropDataset(Dataset):
         visib = warp_mask(mask_visib, crop, s.output_size)
         labels = render_labels(self.mesh, self.info, inst.K, inst.R, inst.t, crop, s.output_size)
         sil = np.asarray(labels.mask, dtype=bool)
-        xyz = [np.where(sil[..., None], codec.normalise(np.asarray(m, np.float64), self.info), 0.0)
-               for m in (labels.front_xyz, labels.back_xyz)]
-        codes = [np.where(sil[..., None], codec.encode(x, s.scheme, s.levels), 0.0) for x in xyz]
+        xyz, codes = encode_labels(labels.front_xyz, labels.back_xyz, sil, self.info, s.scheme, s.levels)
 
         def chw(a: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(np.ascontiguousarray(a.transpose(2, 0, 1), dtype=np.float32))

@@ -2,7 +2,7 @@
 
 Two trunks follow the paper: ResNet34 (its ablation network, after ZebraPose) and EfficientNet-B4 (its
 comparison network); a ResNet18 ``small`` preset at 128 -> 64 is for CPU runs and tests. Every variant maps
-``x [B, 3, S, S]`` (float, ImageNet-normalised, see :func:`normalise_images`) to raw logits
+``x [B, 3, S, S]`` (float, ImageNet-normalised, see :func:`hccepose.core.images.normalise_images`) to raw logits
 ``[B, 1 + 2C, S/2, S/2]``: channel 0 the mask, then C front-code channels, then C back-code channels, with
 ``C = codec.code_channels(scheme, levels)`` (:func:`split_output` cuts them apart).
 
@@ -30,15 +30,15 @@ import torchvision
 from torch import nn
 
 from hccepose.core import codec
+from hccepose.core.images import IMAGENET_MEAN, IMAGENET_STD, normalise_images
+from hccepose.model.torch_files import read_torch_file
+
+__all__ = ["BACKBONES", "IMAGENET_MEAN", "IMAGENET_STD", "PRESETS", "CodeNetwork", "NetworkConfig", "build_network",
+           "load_pretrained", "normalise_images", "split_output"]
 
 log = logging.getLogger(__name__)
 
 BACKBONES = ("resnet34", "effnet-b4", "resnet18", "lite")
-
-#: ImageNet channel statistics (RGB order) of torchvision's pretrained weights, for images scaled to [0, 1].
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
-
 
 @dataclass
 class NetworkConfig:
@@ -110,24 +110,6 @@ PRESETS: dict[str, NetworkConfig] = {
     "lite": NetworkConfig(backbone="lite", input_size=64, output_size=32, aspp_channels=64, decoder_channels=32,
                           output_stride=8, aspp_dilations=(2, 4, 6)),
 }
-
-
-def normalise_images(images: torch.Tensor, channels_last: bool = False) -> torch.Tensor:
-    """uint8 RGB images [B, 3, H, W] (or [B, H, W, 3] with ``channels_last``) -> float32 [B, 3, H, W].
-
-    Scales to [0, 1] and applies :data:`IMAGENET_MEAN` / :data:`IMAGENET_STD`; a single image (3 dims) works too.
-    """
-    if not isinstance(images, torch.Tensor) or images.dtype != torch.uint8:
-        raise TypeError(f"images must be a uint8 torch tensor, got {type(images).__name__} "
-                        f"{getattr(images, 'dtype', '')}")
-    if channels_last:
-        images = images.movedim(-1, -3)
-    if images.dim() not in (3, 4) or images.shape[-3] != 3:
-        layout = "[B, H, W, 3]" if channels_last else "[B, 3, H, W]"
-        raise ValueError(f"images must have shape {layout}, got {tuple(images.shape)}")
-    mean = torch.tensor(IMAGENET_MEAN, device=images.device).view(3, 1, 1)
-    std = torch.tensor(IMAGENET_STD, device=images.device).view(3, 1, 1)
-    return (images.float() / 255.0 - mean) / std
 
 
 def split_output(out: torch.Tensor, channels_per_surface: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -322,11 +304,10 @@ class CodeNetwork(nn.Module):
 def load_pretrained(trunk: nn.Module, path: str | Path) -> tuple[list[str], list[str]]:
     """Load a local torchvision ImageNet state_dict (or a dict holding one under "state_dict"/"model") into a
     trunk, non-strictly. Returns (missing keys, unexpected keys); logs them. Raises FileNotFoundError naming
-    the path, ValueError when no key of the file matches the trunk or shapes disagree."""
+    the path, ValueError naming it when the file cannot be read, no key of it matches the trunk or shapes
+    disagree."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"pretrained weights file not found: {path}")
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    state = read_torch_file(path, "pretrained weights file")
     if isinstance(state, dict):
         for key in ("state_dict", "model"):
             if isinstance(state.get(key), dict):
