@@ -15,8 +15,8 @@ from tiny import TINY_OBJ_ID, tiny_dataset
 
 from hccepose.bop import BopDataset
 from hccepose.config import TrainConfig
-from hccepose.model import build_network
-from hccepose.train.loop import build_datasets, evaluate_crops, load_checkpoint, load_object, network_config, train
+from hccepose.model import build_network, load_checkpoint, load_network
+from hccepose.train import build_datasets, evaluate_crops, load_object, network_config, train
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +54,7 @@ def test_training_lowers_loss_and_raises_bit_accuracy(root, tmp_path):
     result = train(cfg)
     assert result.status == "completed" and result.steps == 60
     first, last = result.history[0]["loss"], result.history[-1]["loss"]
-    model, _ = load_checkpoint(result.last_checkpoint)
+    model, _ = load_network(result.last_checkpoint)
     after = evaluate_crops(model, train_ds, None, torch.device("cpu"), pnp=False)
     assert last < 0.8 * first  # measured: 2.79 -> 1.94
     assert after["bit_acc"] > before["bit_acc"] + 0.05  # measured: 0.513 -> 0.610
@@ -71,14 +71,32 @@ def test_resume_equals_uninterrupted(root, tmp_path):
     assert half.steps == 2 and (tmp_path / "b" / "last.pt").is_file()
     resumed = train(_cfg(root, tmp_path / "b"), resume=True)
     assert resumed.steps == 4
-    a = torch.load(straight.last_checkpoint, weights_only=True)
-    b = torch.load(resumed.last_checkpoint, weights_only=True)
-    _assert_same(a["model"], b["model"])
-    _assert_same(a["loss"], b["loss"])  # the histogram window
-    for sa, sb in zip(a["optimizer"]["state"].values(), b["optimizer"]["state"].values()):
+    a, b = load_checkpoint(straight.last_checkpoint), load_checkpoint(resumed.last_checkpoint)
+    _assert_same(a.weights, b.weights)
+    _assert_same(a.resume.loss, b.resume.loss)  # the histogram window
+    for sa, sb in zip(a.resume.optimizer["state"].values(), b.resume.optimizer["state"].values()):
         _assert_same(sa, sb)
     assert [h["loss"] for h in straight.history[2:]] == [h["loss"] for h in resumed.history]
     assert not list((tmp_path / "b").glob("*.tmp"))  # atomic writes leave no temporary file
+
+
+def test_resume_from_a_broken_last_checkpoint_names_it(root, tmp_path):
+    """--resume with a truncated last.pt (a killed copy, a full disk): ValueError naming the file, and the CLI's
+    one-line error with exit code 2."""
+    from hccepose.cli import main
+
+    half = train(_cfg(root, tmp_path / "r", iterations=1))
+    data = half.last_checkpoint.read_bytes()
+    half.last_checkpoint.write_bytes(data[: len(data) // 3])
+    with pytest.raises(ValueError, match=str(half.last_checkpoint)):
+        train(_cfg(root, tmp_path / "r", iterations=2), resume=True)
+    other = train(_cfg(root, tmp_path / "o", iterations=1, obj_id=TINY_OBJ_ID, levels=4))
+    with pytest.raises(ValueError, match="cannot resume"):  # another network's checkpoint
+        train(_cfg(root, tmp_path / "o", iterations=2), resume=True)
+    assert other.steps == 1
+    assert main(["train", "--dataset", str(root), "--obj-id", "1", "--preset", "small", "--input-size", "32",
+                 "--iterations", "2", "--batch-size", "2", "--workers", "0", "--out", str(tmp_path / "r"),
+                 "--no-progress", "--resume"]) == 2
 
 
 def test_channels_last_changes_the_layout_not_the_numbers(root, tmp_path):
@@ -92,8 +110,8 @@ def test_channels_last_changes_the_layout_not_the_numbers(root, tmp_path):
     # changes the loss in the first digits); the weights are not compared for the same reason
     assert losses[0][1:] == pytest.approx(losses[1][1:], rel=1e-3)
     conv = "trunk.conv1.weight"
-    a = torch.load(nhwc.last_checkpoint, weights_only=True)["model"][conv]
-    b = torch.load(nchw.last_checkpoint, weights_only=True)["model"][conv]
+    a = load_checkpoint(nhwc.last_checkpoint).weights[conv]
+    b = load_checkpoint(nchw.last_checkpoint).weights[conv]
     assert a.is_contiguous(memory_format=torch.channels_last) and not a.is_contiguous()
     assert b.is_contiguous()
 
@@ -107,12 +125,14 @@ def test_checkpoint_carries_inference_meta_and_validation(root, tmp_path):
         assert k in val and np.isfinite(val[k]), k
     assert 0 <= val["mask_iou"] <= 1 and 0 <= val["add_s"] <= 1 and val["instances"] == 3
     assert val["coord_front_2"] <= val["coord_front_5"] <= val["coord_front_10"]
-    model, meta = load_checkpoint(result.last_checkpoint, device="cpu")
+    model, ckpt = load_network(result.last_checkpoint, device="cpu")
     ds = BopDataset(root)
     _, info = load_object(ds, TINY_OBJ_ID)
-    assert meta["obj_id"] == TINY_OBJ_ID and meta["scheme"] == "hcce" and meta["levels"] == 8
-    assert meta["input_size"] == 32 and meta["output_size"] == 16 and meta["crop_scale"] == 1.5
-    assert np.allclose(meta["info"].min_xyz, info.min_xyz) and meta["info"].diameter == pytest.approx(info.diameter)
+    assert ckpt.obj_id == TINY_OBJ_ID and ckpt.scheme == "hcce" and ckpt.levels == 8
+    assert ckpt.input_size == 32 and ckpt.output_size == 16 and ckpt.crop_scale == 1.5
+    assert ckpt.info == info  # the models_info entry, exactly
+    assert ckpt.val == {k: v for k, v in result.val_history[-1].items() if k not in ("kind", "step")}
+    assert TrainConfig.from_dict(ckpt.config) == cfg
     out = model(torch.zeros(1, 3, 32, 32))
     assert out.shape == (1, 49, 16, 16) and not model.training
     with pytest.raises(ValueError, match="training split"):
@@ -128,8 +148,7 @@ def test_nan_loss_skips_step_then_stops(root, tmp_path):
         bad = train(_cfg(root, tmp_path / "n3", iterations=10, max_bad_steps=3), inject_nan_at=range(1, 10))
     assert bad.status == "diverged" and bad.steps == 4 and bad.skipped_steps == 3
     # skipped steps change nothing: the weights are those after the one good step
-    _assert_same(torch.load(one.last_checkpoint, weights_only=True)["model"],
-                 torch.load(bad.last_checkpoint, weights_only=True)["model"])
+    _assert_same(load_checkpoint(one.last_checkpoint).weights, load_checkpoint(bad.last_checkpoint).weights)
 
 
 def _free_port() -> int:
@@ -162,11 +181,11 @@ def test_ddp_two_gloo_processes(root, tmp_path):
     assert all(p.exitcode == 0 for p in procs), [p.exitcode for p in procs]
     reports = [json.loads((tmp_path / f"rank{r}.json").read_text()) for r in range(2)]
     assert all(r["steps"] == 3 and r["status"] == "completed" for r in reports)
-    ckpt = torch.load(tmp_path / "ddp" / "last.pt", weights_only=True)
-    assert ckpt["world_size"] == 2 and len(ckpt["rng"]) == 2 and ckpt["step"] == 3
+    ckpt = load_checkpoint(tmp_path / "ddp" / "last.pt")
+    assert ckpt.resume.world_size == 2 and len(ckpt.resume.rng) == 2 and ckpt.step == 3
     # DDP kept the ranks' weights identical, and rank 0 saved them
     assert reports[0]["checksum"] == reports[1]["checksum"]
-    model, _ = load_checkpoint(tmp_path / "ddp" / "last.pt")
+    model, _ = load_network(tmp_path / "ddp" / "last.pt")
     saved = sum(float(p.detach().double().sum()) for p in model.parameters())
     assert saved == pytest.approx(reports[0]["checksum"], rel=1e-12)
 
@@ -180,7 +199,7 @@ def test_cli_train_and_resume(root, tmp_path):
             "--out", str(tmp_path / "cli"), "--no-progress", "--seed", "3"]
     assert main(args) == 0
     assert main([*args[:8], "3", *args[9:], "--resume"]) == 0
-    assert torch.load(tmp_path / "cli" / "last.pt", weights_only=True)["step"] == 3
+    assert load_checkpoint(tmp_path / "cli" / "last.pt").step == 3
     assert main(["train", "--dataset", str(root), "--obj-id", "1", "--config", str(tmp_path / "nope.yaml")]) == 2
 
 
@@ -196,22 +215,22 @@ def test_cli_lite_preset_with_the_cpu_schedule(root, tmp_path):
     cfg = load_config(out / "config.yaml")
     assert (cfg.preset, cfg.lr_schedule, cfg.warmup_steps, cfg.cache_images) == ("lite", "cosine", 2, True)
     assert cfg.channels_last is False
-    _, meta = load_checkpoint(out / "last.pt")
-    assert meta["network"].backbone == "lite" and meta["input_size"] == 32 and meta["step"] == 3
+    ckpt = load_checkpoint(out / "last.pt")
+    assert ckpt.network.backbone == "lite" and ckpt.input_size == 32 and ckpt.step == 3
 
 
 def test_time_budget_progress_total():
-    from hccepose.train.loop import _projected_total
+    from hccepose.train.schedule import projected_total
 
     cfg = TrainConfig(minutes=2.0, iterations=10_000)
     # 100 steps in the first 60 s of a 120 s budget: 100 more at this pace
-    assert _projected_total(100, 100, 60.0, cfg) == 200
-    assert _projected_total(100, 100, 60.0, TrainConfig(minutes=2.0, iterations=150)) == 150
-    assert _projected_total(0, 0, 0.0, cfg) == 10_000
+    assert projected_total(100, 100, 60.0, cfg) == 200
+    assert projected_total(100, 100, 60.0, TrainConfig(minutes=2.0, iterations=150)) == 150
+    assert projected_total(0, 0, 0.0, cfg) == 10_000
 
 
 def test_lr_schedule_warms_up_then_follows_the_cosine_to_its_floor():
-    from hccepose.train.loop import lr_factor
+    from hccepose.train.schedule import lr_factor
 
     cfg = TrainConfig(lr_schedule="cosine", warmup_steps=10, lr_final_factor=0.1, iterations=100)
     assert lr_factor(cfg, 0, 0.0) == pytest.approx(0.1)  # warm-up: (step + 1) / 10
@@ -232,7 +251,7 @@ def test_cosine_run_logs_the_decaying_rate(root, tmp_path):
 
 def test_decode_levels_stop_where_the_codes_turn_to_noise(root):
     """A stand-in network with the sample's exact codes at levels 1-3 and noise at 4-8: decode 3 levels."""
-    from hccepose.train.loop import select_decode_levels
+    from hccepose.train.validation import select_decode_levels
 
     cfg = _cfg(root, "unused", augment=False, dzi=False)
     ds = BopDataset(root)
@@ -252,9 +271,9 @@ def test_decode_levels_stop_where_the_codes_turn_to_noise(root):
 
 def test_final_checkpoint_names_its_decode_levels(root, tmp_path):
     result = train(_cfg(root, tmp_path / "d", iterations=2))
-    _, meta = load_checkpoint(result.last_checkpoint)
-    assert meta["decode_levels"] in range(1, 9)
+    ckpt = load_checkpoint(result.last_checkpoint)
+    assert ckpt.decode_levels in range(1, 9)
     rec = [json.loads(line) for line in (tmp_path / "d" / "metrics.jsonl").read_text().splitlines()]
     chosen = [r for r in rec if r["kind"] == "decode_levels"]
-    assert len(chosen) == 1 and chosen[0]["decode_levels"] == meta["decode_levels"]
+    assert len(chosen) == 1 and chosen[0]["decode_levels"] == ckpt.decode_levels
     assert len(chosen[0]["coord_5_by_levels"]) == 8

@@ -2,9 +2,10 @@
 
 Per object, all detections of one image go through its network as one batch:
 
-    box --(1.5x square, data.crops.dzi_crop without jitter)--> CropBox
-        --warp--> input crop (S x S) --network--> mask logit + front/back code logits at S/2
-        --sigmoid, codec.decode, denormalise with the models_info box--> front/back xyz (mm) per crop pixel
+    box --(1.5x square, core.geometry.square_crop)--> CropBox
+        --core.crops.warp_image--> input crop (S x S) --network--> mask logit + front/back code logits at S/2
+        --model.decode.decode_output (sigmoid, codec.decode, denormalise with the models_info box)-->
+        mask probability and front/back xyz (mm) per crop pixel
         --pnp.solve_pose with geometry.crop_pixel_grid (image point of every output pixel)--> R, t
 
 Score of a pose: the detection score times the PnP confidence (inlier ratio: the share of the scored front and
@@ -20,18 +21,19 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 
-from hccepose.bop import ModelInfo
-from hccepose.core import codec
-from hccepose.core.geometry import CropBox, crop_affine, crop_pixel_grid
-from hccepose.data.crops import dzi_crop, warp_image
+from hccepose.core.crops import crop_mask_to_image, warp_image
+from hccepose.core.geometry import CropBox, crop_pixel_grid, square_crop
+from hccepose.core.images import normalise_images
+from hccepose.core.model_info import ModelInfo
 from hccepose.detect.boxes import BoxDetection
-from hccepose.model.network import normalise_images, split_output
+from hccepose.model.checkpoint import build_model, load_checkpoint
+from hccepose.model.decode import decode_output
 from hccepose.pnp.solver import solve_pose
-from hccepose.train.loop import load_checkpoint
+
+__all__ = ["STAGES", "Estimator", "ObjectNetwork", "PoseEstimate", "crop_mask_to_image", "resolve_checkpoint"]
 
 STAGES = ("crop", "network", "decode", "pnp")
 
@@ -107,12 +109,11 @@ class Estimator:
             raise RuntimeError(f"device {device!r} requested but CUDA is not available")
         networks = []
         for path in paths:
-            model, meta = load_checkpoint(resolve_checkpoint(path), device="cpu")
+            ckpt = load_checkpoint(resolve_checkpoint(path))
             networks.append(ObjectNetwork(
-                obj_id=int(meta["obj_id"]), model=model, info=meta["info"], scheme=meta["scheme"],
-                levels=int(meta["levels"]), input_size=int(meta["input_size"]),
-                output_size=int(meta["output_size"]), crop_scale=float(meta.get("crop_scale", 1.5)),
-                decode_levels=meta.get("decode_levels"),
+                obj_id=ckpt.obj_id, model=build_model(ckpt, "cpu"), info=ckpt.info, scheme=ckpt.scheme,
+                levels=ckpt.levels, input_size=ckpt.input_size, output_size=ckpt.output_size,
+                crop_scale=ckpt.crop_scale, decode_levels=ckpt.decode_levels,
             ))
         return cls(networks, device=device, **kwargs)
 
@@ -137,54 +138,40 @@ class Estimator:
             out.update(zip(indices, estimates))
         return [out[i] for i in sorted(out)]
 
-    def _estimate_object(self, image, K, dets, image_mask) -> list[PoseEstimate]:
+    def _estimate_object(self, image: np.ndarray, K: np.ndarray, dets: Sequence[BoxDetection],
+                         image_mask: bool) -> list[PoseEstimate]:
         net = self.networks[dets[0].obj_id]
         t0 = time.perf_counter()
-        crops = [dzi_crop(d.bbox, None, crop_scale=net.crop_scale) for d in dets]
+        crops = [square_crop(d.bbox, scale=net.crop_scale) for d in dets]
         batch = np.stack([warp_image(image, c, net.input_size) for c in crops])
         t1 = time.perf_counter()
         with torch.inference_mode():
-            x = normalise_images(torch.from_numpy(batch).to(self.device), channels_last=True)
-            mask_logit, front, back = split_output(net.model(x), codec.code_channels(net.scheme, net.levels))
-            mask_prob = torch.sigmoid(mask_logit[:, 0]).float().cpu().numpy()
-            codes = torch.sigmoid(torch.cat([front, back], dim=1)).float().cpu().numpy()
-        t2 = time.perf_counter()
-        c = codec.code_channels(net.scheme, net.levels)
-        codes_last = np.moveaxis(codes, 1, -1)  # [B, h, w, 2C]
-        use = net.decode_levels if net.scheme != "cce" else None
-        xyz = codec.denormalise(codec.decode(np.stack([codes_last[..., :c], codes_last[..., c:]]), net.scheme,
-                                             net.levels, use_levels=use), net.info)
-        front_xyz, back_xyz = xyz[0], xyz[1]
+            out = net.model(normalise_images(torch.from_numpy(batch).to(self.device), channels_last=True))
+            if out.device.type == "cuda":
+                torch.cuda.synchronize(out.device)  # the network stage's time is the network's, not the decode's
+            t2 = time.perf_counter()
+            dec = decode_output(out, net.scheme, net.levels, net.info, decode_levels=net.decode_levels,
+                                mask_threshold=self.mask_threshold, dtype=np.float32)
         t3 = time.perf_counter()
         shared = {"crop": (t1 - t0) * 1e3 / len(dets), "network": (t2 - t1) * 1e3 / len(dets),
                   "decode": (t3 - t2) * 1e3 / len(dets)}
         results = []
         for b, (det, crop) in enumerate(zip(dets, crops)):
             t4 = time.perf_counter()
-            crop_mask = mask_prob[b] >= self.mask_threshold
-            pnp = solve_pose(crop_mask, front_xyz[b], back_xyz[b], crop_pixel_grid(crop, net.output_size), K,
-                             strategy=self.strategy, iterations=self.iterations,
+            pnp = solve_pose(dec.mask[b], dec.front_xyz[b], dec.back_xyz[b], crop_pixel_grid(crop, net.output_size),
+                             K, strategy=self.strategy, iterations=self.iterations,
                              threshold_px=self.inlier_threshold(crop, net.output_size),
                              rng=self.seed, refine_error=self.refine_error)
             t5 = time.perf_counter()
-            full_mask = crop_mask_to_image(crop_mask, crop, image.shape[:2]) if image_mask else None
+            full_mask = crop_mask_to_image(dec.mask[b], crop, image.shape[:2]) if image_mask else None
             results.append(PoseEstimate(
                 obj_id=det.obj_id, R=pnp.R, t=pnp.t, score=float(det.score * pnp.confidence) if pnp.success else 0.0,
                 success=pnp.success, reason=pnp.reason, inliers=pnp.inliers, confidence=pnp.confidence,
-                detection=det, crop=crop, crop_mask=crop_mask, front_xyz=front_xyz[b].astype(np.float32),
-                back_xyz=back_xyz[b].astype(np.float32), codes=codes[b], mask=full_mask,
+                detection=det, crop=crop, crop_mask=dec.mask[b], front_xyz=dec.front_xyz[b].astype(np.float32),
+                back_xyz=dec.back_xyz[b].astype(np.float32), codes=dec.channel_first_codes(b), mask=full_mask,
                 timings_ms={**shared, "pnp": (t5 - t4) * 1e3},
             ))
         return results
-
-
-def crop_mask_to_image(crop_mask: np.ndarray, crop: CropBox, image_shape: tuple[int, int]) -> np.ndarray:
-    """Warp a crop-resolution mask back to image pixels (nearest), with the inverse of the crop mapping."""
-    h, w = image_shape
-    A = crop_affine(crop, crop_mask.shape[0])
-    warped = cv2.warpAffine(crop_mask.astype(np.uint8), A[:2], (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    return warped > 0
 
 
 def resolve_checkpoint(path: str | Path) -> Path:

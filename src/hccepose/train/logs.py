@@ -1,0 +1,97 @@
+"""What a run reports while it trains: ``metrics.jsonl`` and TensorBoard (main rank only), the loss window
+averaged into each train log line, and the tqdm progress bar."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+WINDOW_KEYS = ("loss", "mask_loss", "code_loss", "bit_error")
+
+
+class MetricsLogger:
+    """metrics.jsonl (one JSON object per record, ``"kind": "train"|"val"|"decode_levels"``) + TensorBoard
+    scalars under ``RUN_DIR/tb`` (main rank only; without ``enabled`` every call is a no-op)."""
+
+    def __init__(self, run_dir: Path, tensorboard: bool, enabled: bool) -> None:
+        self.enabled = enabled
+        self.writer = None
+        if not enabled:
+            return
+        self.path = run_dir / "metrics.jsonl"
+        if tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+
+                self.writer = SummaryWriter(log_dir=str(run_dir / "tb"))
+            except ImportError as e:
+                log.warning("no TensorBoard logs: %s", e)
+
+    def write(self, record: dict[str, Any]) -> None:
+        """Append one record (needs ``step`` and ``kind``); its finite numbers go to TensorBoard as ``kind/key``."""
+        if not self.enabled:
+            return
+        with open(self.path, "a") as f:
+            f.write(json.dumps(record) + "\n")
+        if self.writer is not None:
+            step, kind = record["step"], record["kind"]
+            for k, v in record.items():
+                if k not in ("step", "kind") and isinstance(v, (int, float)) and math.isfinite(v):
+                    self.writer.add_scalar(f"{kind}/{k}", v, step)
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+class LossWindow:
+    """The good steps' losses since the last train log line (their means go into the next one)."""
+
+    def __init__(self) -> None:
+        self.reset(time.monotonic())
+
+    def reset(self, now: float) -> None:
+        self.sums: dict[str, float] = {}
+        self.steps = 0
+        self.started = now
+
+    def add(self, stats: dict[str, float]) -> None:
+        """One good step's loss statistics (non-finite entries are left out of the means)."""
+        for k in WINDOW_KEYS:
+            if math.isfinite(stats[k]):
+                self.sums[k] = self.sums.get(k, 0.0) + stats[k]
+        self.steps += 1
+
+    def means(self) -> dict[str, float]:
+        return {k: v / max(self.steps, 1) for k, v in self.sums.items()}
+
+
+class ProgressBar:
+    """A tqdm bar over the run's steps (ETA, loss), or nothing when ``enabled`` is False."""
+
+    def __init__(self, enabled: bool, total: int, initial: int, desc: str) -> None:
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=initial, desc=desc, unit="it", dynamic_ncols=True)
+
+    def update(self, loss: float | None, total: int | None = None) -> None:
+        """One step done; ``total``: a new projected step count (time-budgeted runs)."""
+        if self.bar is None:
+            return
+        self.bar.update(1)
+        if total is not None:
+            self.bar.total = total
+        if loss is not None:
+            self.bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
