@@ -168,9 +168,9 @@ def test_models_command_writes_builtin_and_mesh_files(tmp_path, capsys):
     np.testing.assert_allclose(infos[4].symmetries_discrete[0], info.symmetries_discrete[0], atol=1e-9)
     np.testing.assert_allclose(meshes[4].vertices, block.vertices, atol=1e-9)
 
-    assert main(["models", "--meshes", str(tmp_path / "missing.ply"), "--out", str(out)]) == 1
+    assert main(["models", "--meshes", str(tmp_path / "missing.ply"), "--out", str(out)]) == 2
     assert "missing.ply" in capsys.readouterr().err
-    assert main(["models", "--builtin", "drill", "--ids", "1", "2", "--out", str(out)]) == 1
+    assert main(["models", "--builtin", "drill", "--ids", "1", "2", "--out", str(out)]) == 2
 
 
 def test_bop_expansion_of_builtin_symmetries(objects):

@@ -69,13 +69,13 @@ class DemoConfig:
 
         if not (isinstance(self.minutes, (int, float)) and math.isfinite(self.minutes) and self.minutes > 0):
             raise ValueError(f"--minutes must be a number > 0, got {self.minutes!r}")
-        for name in ("train_scenes", "test_scenes", "images_per_scene", "test_images_per_scene", "batch_size",
-                     "workers"):
+        for name in ("train_scenes", "test_scenes", "images_per_scene", "test_images_per_scene", "batch_size"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be an integer >= 1, got {value!r}")
-        if self.loader_workers < 0:
-            raise ValueError(f"--loader-workers must be >= 0, got {self.loader_workers}")
+        for name in ("workers", "loader_workers"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
         for name in ("width", "height"):
             value = getattr(self, name)
             if not 32 <= value <= MAX_IMAGE_SIDE:
