@@ -17,6 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "synth": ("hccepose.cli.synth", "write a synthetic BOP dataset from meshes or built-in objects"),
     "models": ("hccepose.cli.models", "write a BOP models/ folder (with models_info.json) from meshes"),
     "train": ("hccepose.cli.train", "train one network for one object"),
+    "detector": ("hccepose.cli.detector", "train / run / score the 2D detector (boxes for predict)"),
     "predict": ("hccepose.cli.predict", "estimate poses on a split or an image; BOP results CSV"),
     "eval": ("hccepose.cli.evaluate", "score a results CSV: BOP19 AR, ADD(-S), coordinates, segmentation"),
     "report": ("hccepose.cli.report", "write an HTML report for a prediction folder"),

@@ -1,0 +1,164 @@
+"""``hccepose detector train|predict|eval``: the 2D detector of :mod:`hccepose.detect`.
+
+- ``train --dataset D --out RUN [--obj-ids ...] [--preset cpu|gpu]``: RUN/detector.pt, metrics.jsonl, tb/
+  (under ``torchrun`` every process runs this same command: DDP).
+- ``predict --dataset D --split S --checkpoint RUN --out dets.json``: the BOP 2023 default-detection JSON
+  (scene_id, image_id, category_id, bbox [x, y, w, h], score, time = the image's detection seconds).
+- ``eval --dataset D --split S --detections dets.json``: COCO AP, AP50, AP75 overall and per object (printed
+  as JSON; ``--out`` writes it too). Plain COCO results need ``--image-map``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+
+from hccepose.cli._args import check_device, fraction, positive_float, positive_int
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
+    t = sub.add_parser("train", help="train a detector for the objects of a dataset")
+    t.add_argument("--dataset", required=True, help="BOP dataset root")
+    t.add_argument("--out", required=True, help="run folder (detector.pt, metrics.jsonl, tb/)")
+    t.add_argument("--split", default="train_pbr", help="training split [train_pbr]")
+    t.add_argument("--obj-ids", dest="obj_ids", type=int, nargs="+", help="objects (classes) [all of the dataset]")
+    t.add_argument("--preset", choices=("cpu", "gpu"), default="cpu",
+                   help="cpu: half resolution, learns within minutes; gpu: full resolution, ResNet34 [cpu]")
+    t.add_argument("--iterations", type=positive_int, default=2000, help="training steps [2000]")
+    t.add_argument("--minutes", type=positive_float, help="time budget: stop (and checkpoint) after M minutes")
+    t.add_argument("--batch-size", dest="batch_size", type=positive_int, default=16, help="per process [16]")
+    t.add_argument("--lr", type=positive_float, default=2e-3, help="Adam learning rate (cosine decay) [2e-3]")
+    t.add_argument("--min-visib", dest="min_visib", type=fraction, default=0.1,
+                   help="instances visible less than this are not targets [0.1, as BOP]")
+    t.add_argument("--pretrained-backbone", dest="pretrained_backbone", metavar="FILE",
+                   help="local torchvision ResNet state_dict for the trunk (nothing downloads)")
+    t.add_argument("--cache-images", dest="cache_images", action=argparse.BooleanOptionalAction, default=True,
+                   help="keep the decoded, resized images in memory [on]")
+    t.add_argument("--amp", action=argparse.BooleanOptionalAction, default=True,
+                   help="mixed precision (float16 on CUDA, bfloat16 on CPUs with AMX / AVX512-BF16) [on]")
+    t.add_argument("--checkpoint-interval", dest="checkpoint_interval", type=positive_int, default=200)
+    t.add_argument("--workers", type=int, default=0, help="data-loading processes [0]")
+    t.add_argument("--threads", type=positive_int, help="CPU threads (default: the governor chooses)")
+    t.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--resume", action="store_true", help="continue from RUN/detector.pt")
+    t.add_argument("--no-progress", dest="no_progress", action="store_true")
+    t.add_argument("--no-tensorboard", dest="no_tensorboard", action="store_true")
+
+    p = sub.add_parser("predict", help="detect on every image of a split; BOP 2023 detection JSON")
+    p.add_argument("--dataset", required=True)
+    p.add_argument("--split", required=True)
+    p.add_argument("--checkpoint", required=True, help="detector run folder or its detector.pt")
+    p.add_argument("--out", required=True, help="detections JSON to write")
+    p.add_argument("--obj-ids", dest="obj_ids", type=int, nargs="+",
+                   help="keep these objects (the detector must know them) [the detector's objects]")
+    p.add_argument("--min-score", dest="min_score", type=fraction, default=0.05, help="[0.05]")
+    p.add_argument("--top-k", dest="top_k", type=positive_int, help="at most K detections per object and image")
+    p.add_argument("--targets", action="store_true",
+                   help="BOP19 protocol: only the target images, and per image and object as many detections as "
+                        "test_targets_bop19.json's inst_count, best first")
+    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N [cpu]")
+
+    e = sub.add_parser("eval", help="COCO box AP / AP50 / AP75 of a detection file, overall and per object")
+    e.add_argument("--dataset", required=True)
+    e.add_argument("--split", required=True)
+    e.add_argument("--detections", required=True, help="BOP 2023 detection JSON, or plain COCO results")
+    e.add_argument("--image-map", dest="image_map",
+                   help="image_id -> (scene_id, im_id) for plain COCO results (see hccepose.detect.files)")
+    e.add_argument("--obj-ids", dest="obj_ids", type=int, nargs="+", help="objects scored [all with GT]")
+    e.add_argument("--min-visib", dest="min_visib", type=fraction, default=0.1,
+                   help="GT visible less than this is ignored (neither hit nor miss) [0.1]")
+    e.add_argument("--targets", action="store_true", help="only the images of test_targets_bop19.json")
+    e.add_argument("--out", help="also write the scores to this JSON file")
+
+
+def run(args: argparse.Namespace) -> int:
+    return {"train": _train, "predict": _predict, "eval": _eval}[args.action](args)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from hccepose.train.detector import DetectorTrainConfig, train_detector
+
+    check_device(args.device)
+    cfg = DetectorTrainConfig(
+        dataset=args.dataset, out=args.out, split=args.split, obj_ids=tuple(args.obj_ids) if args.obj_ids else None,
+        preset=args.preset, iterations=args.iterations, minutes=args.minutes, batch_size=args.batch_size,
+        lr=args.lr, min_visib_fract=args.min_visib, cache_images=args.cache_images, amp=args.amp,
+        device=args.device, workers=args.workers, threads=args.threads, seed=args.seed,
+        checkpoint_interval=args.checkpoint_interval, pretrained_backbone=args.pretrained_backbone,
+        tensorboard=not args.no_tensorboard, progress=not args.no_progress)
+    r = train_detector(cfg, resume=args.resume)
+    print(json.dumps({"run_dir": str(r.run_dir), "checkpoint": str(r.checkpoint), "steps": r.steps,
+                      "status": r.status, "final_loss": r.final_loss, "seconds": round(r.seconds, 1)}))
+    return 0
+
+
+def _image_keys(dataset, split: str, targets: bool) -> list[tuple[int, int]]:  # noqa: ANN001
+    if targets:
+        keys = sorted({(t.scene_id, t.im_id) for t in dataset.test_targets})
+        known = {(s.scene_id, i) for s in dataset.split(split).scenes() for i in s.image_ids}
+        missing = [k for k in keys if k not in known]
+        if missing:
+            raise ValueError(f"test_targets_bop19.json names {len(missing)} images that split {split!r} lacks "
+                             f"(first: scene {missing[0][0]} image {missing[0][1]})")
+        return keys
+    return [(s.scene_id, i) for s in dataset.split(split).scenes() for i in s.image_ids]
+
+
+def _predict(args: argparse.Namespace) -> int:
+    from hccepose.bop import BopDataset, Detection, save_detections
+    from hccepose.core.io import check_plain_name
+    from hccepose.detect.files import select_for_targets
+    from hccepose.detect.predictor import Detector
+
+    check_device(args.device, "--device")
+    check_plain_name(args.split, "--split")
+    dataset = BopDataset(args.dataset)
+    detector = Detector.from_checkpoint(args.checkpoint, device=args.device, min_score=args.min_score,
+                                        top_k=args.top_k)
+    known = set(dataset.models_info)
+    if args.obj_ids:
+        detector.check_objects(args.obj_ids)
+    elif not known & set(detector.obj_ids):
+        raise ValueError(f"{args.checkpoint} detects objects {list(detector.obj_ids)}; {args.dataset} has "
+                         f"{sorted(known)}: a detector trained on another dataset")
+    wanted = set(args.obj_ids or detector.obj_ids) & known
+    split = dataset.split(args.split)
+    keys = _image_keys(dataset, args.split, args.targets)
+    dets, empty, t0 = [], 0, time.monotonic()
+    for scene_id, im_id in keys:
+        found = [d for d in detector.detect(split.scene(scene_id).read_rgb(im_id)) if d.obj_id in wanted]
+        empty += not found
+        dets += [Detection(scene_id, im_id, d.obj_id, d.score, d.bbox, time=detector.last_time_s) for d in found]
+    if args.targets:
+        dets = select_for_targets(dets, dataset.test_targets)
+    if empty:
+        log.warning("%d of %d images have no detection (score >= %g)", empty, len(keys), args.min_score)
+    save_detections(args.out, dets)
+    print(json.dumps({"out": args.out, "images": len(keys), "detections": len(dets), "images_without": empty,
+                      "seconds": round(time.monotonic() - t0, 2)}))
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from hccepose.bop import BopDataset
+    from hccepose.core.io import atomic_write_json, check_plain_name
+    from hccepose.detect.files import load_any_detections
+    from hccepose.evaluate.detections import coco_box_ap, split_gt_boxes
+
+    check_plain_name(args.split, "--split")
+    dataset = BopDataset(args.dataset)
+    dets = load_any_detections(args.detections, args.image_map)
+    keys = _image_keys(dataset, args.split, args.targets)
+    gt = split_gt_boxes(dataset.split(args.split), args.obj_ids, args.min_visib, keys)
+    scores = coco_box_ap(gt, dets, args.obj_ids).to_dict()
+    scores["detections_file"] = str(args.detections)
+    if args.out:
+        atomic_write_json(args.out, scores)
+    print(json.dumps(scores, indent=2))
+    return 0
