@@ -104,3 +104,48 @@ def test_add_recall_and_auc():
     assert scores["recall_0.1d"] == 0.0  # 20 mm > 10 mm
     t2 = _target([[5.0]], [[0.0]], np.zeros((1, 1, 10)), add=[[5.0]], diameter=100.0)
     assert matching.add_scores([t, t2], "add")["recall_0.1d"] == pytest.approx(0.5)
+
+
+def _vis_target(mssd, mspd, vsd, add, visib, diameter=100.0):
+    """A target whose GT columns have the given visib_fract; VSD errors the same for every tau."""
+    mssd = np.array(mssd, float)
+    vsd = np.repeat(np.array(vsd, float)[..., None], 10, axis=-1)
+    return matching.TargetErrors(1, 1, 1, mssd.shape[1], diameter, np.arange(mssd.shape[0], 0, -1, dtype=float),
+                                 mssd=mssd, mspd=np.array(mspd, float), vsd=vsd, add=np.array(add, float),
+                                 adi=np.array(add, float), gt_ids=list(range(mssd.shape[1])), gt_visib=list(visib))
+
+
+def test_scores_by_visibility_on_a_hand_made_case():
+    from hccepose.evaluate.visibility import bin_index, scores_by_visibility
+
+    assert [bin_index(v) for v in (0.0, 0.2499, 0.25, 0.75, 1.0, 1.01)] == [0, 0, 1, 3, 3, None]
+    targets = [
+        # a perfect estimate of a 90 %-visible GT
+        _vis_target([[0.0]], [[0.0]], [[0.0]], [[0.0]], [0.9]),
+        # a hopeless estimate of a GT visible at exactly 0.25 (bin [0.25, 0.5))
+        _vis_target([[1000.0]], [[1000.0]], [[1.0]], [[1000.0]], [0.25]),
+        # two GTs at 0.6 and 0.7: est 0 exact on GT 0; est 1 on GT 1 with MSSD 12 mm (8 of 10 thresholds),
+        # MSPD 22 px (6 of 10), VSD 0.2 (6 of 10), ADD 9 mm (< 0.1 d)
+        _vis_target([[0.0, 500.0], [500.0, 12.0]], [[0.0, 500.0], [500.0, 22.0]], [[0.0, 1.0], [1.0, 0.2]],
+                    [[0.0, 500.0], [500.0, 9.0]], [0.6, 0.7]),
+        # one estimate, two GTs: the overall matching gives it the 0.8-visible GT (3 mm), the 0.1 one is missed
+        _vis_target([[5.0, 3.0]], [[5.0, 3.0]], [[0.5, 0.0]], [[5.0, 3.0]], [0.1, 0.8]),
+    ]
+    out = scores_by_visibility(targets, with_vsd=True)
+    assert list(out) == ["[0, 0.25)", "[0.25, 0.5)", "[0.5, 0.75)", "[0.75, 1]"]
+    assert [b["instances"] for b in out.values()] == [1, 1, 2, 2]
+    low, quarter, mid, high = out.values()
+    assert low["bop19"] == pytest.approx({"AR_MSSD": 0.0, "AR_MSPD": 0.0, "AR_VSD": 0.0, "AR": 0.0})
+    assert quarter["bop19"]["AR"] == 0.0 and quarter["add_s"]["recall_0.1d"] == 0.0
+    assert mid["bop19"]["AR_MSSD"] == pytest.approx((1.0 + 0.8) / 2)
+    assert mid["bop19"]["AR_MSPD"] == pytest.approx((1.0 + 0.6) / 2)
+    assert mid["bop19"]["AR_VSD"] == pytest.approx((1.0 + 0.6) / 2)
+    assert mid["bop19"]["AR"] == pytest.approx((0.9 + 0.8 + 0.8) / 3)
+    assert mid["add_s"]["recall_0.1d"] == 1.0
+    assert high["bop19"] == pytest.approx({"AR_MSSD": 1.0, "AR_MSPD": 1.0, "AR_VSD": 1.0, "AR": 1.0})
+    assert high["visib"] == [0.75, 1.0]
+    # without VSD, AR is the mean of MSSD and MSPD; an empty bin has NaN scores and 0 instances
+    no_vsd = scores_by_visibility(targets[2:3], with_vsd=False)
+    assert "AR_VSD" not in no_vsd["[0.5, 0.75)"]["bop19"]
+    assert no_vsd["[0.5, 0.75)"]["bop19"]["AR"] == pytest.approx((0.9 + 0.8) / 2)
+    assert no_vsd["[0, 0.25)"]["instances"] == 0 and np.isnan(no_vsd["[0, 0.25)"]["bop19"]["AR"])

@@ -44,6 +44,11 @@ def test_gt_poses_score_one(dataset, tmp_path):
     assert scores["bop19"] == pytest.approx({"AR": 1.0, "AR_VSD": 1.0, "AR_MSSD": 1.0, "AR_MSPD": 1.0})
     assert scores["add_s"]["recall_0.1d"] == 1.0 and scores["add_s"]["auc"] == pytest.approx(1.0)
     assert set(scores["per_object"]) == {"1", "2"}
+    # by visibility: every GT instance in one bin, each non-empty bin perfect, visib_fract per estimate
+    bins = scores["by_visibility"]
+    assert sum(b["instances"] for b in bins.values()) == scores["targets"]
+    assert all(b["bop19"]["AR"] == pytest.approx(1.0) for b in bins.values() if b["instances"])
+    assert all(0.0 <= r["visib_fract"] <= 1.0 for r in scores["estimates"])
 
 
 def test_known_translation_offset(dataset, tmp_path):

@@ -27,7 +27,8 @@ def evaluate_results(
 ) -> dict:
     """Scores with keys bop19.{AR, AR_VSD, AR_MSSD, AR_MSPD}, add_s.{recall_0.1d, auc}, adi.{...},
     coords.{front_2, ..., back_10}, segm.AP, each block also under per_object[obj_id]; plus ``curves``
-    (recall vs threshold) and ``estimates`` (per-estimate errors), which :func:`write_scores` stores beside."""
+    (recall vs threshold), ``by_visibility`` (AR parts and ADD(-S) recall per visib_fract bin) and
+    ``estimates`` (per-estimate errors), which :func:`write_scores` stores beside."""
     start = time.perf_counter()
     check_plain_name(split, "--split")
     dataset = BopDataset(dataset_root)
@@ -69,11 +70,13 @@ def evaluate_results(
 
 
 def write_scores(path: str | Path, scores: dict) -> None:
-    """JSON with NaN written as null (JSON has no NaN)."""
+    """JSON with NaN written as null (JSON has no NaN), in dicts and lists alike."""
 
     def clean(value):
         if isinstance(value, dict):
             return {k: clean(v) for k, v in value.items()}
+        if isinstance(value, list):
+            return [clean(v) for v in value]
         if isinstance(value, float) and not math.isfinite(value):
             return None
         return value

@@ -35,22 +35,27 @@ class TargetErrors:
     add: np.ndarray | None = None  # ADD for asymmetric objects, ADI for symmetric ones ("ADD(-S)")
     adi: np.ndarray | None = None
     gt_ids: list[int] = field(default_factory=list)
+    gt_visib: list[float] = field(default_factory=list)  # visib_fract (scene_gt_info) of each GT column
 
 
-def greedy_match(errors: np.ndarray, threshold: float) -> int:
+def matched_columns(errors: np.ndarray, threshold: float) -> np.ndarray:
     """Match estimates (rows, by decreasing score) to GTs (columns): each estimate takes the unmatched GT with
-    the lowest error if that error is below ``threshold`` (strict). Returns the number of matches."""
+    the lowest error if that error is below ``threshold`` (strict). Returns, per GT column, whether it was
+    matched."""
+    taken = np.zeros(errors.shape[1] if errors.ndim == 2 else 0, dtype=bool)
     if errors.size == 0:
-        return 0
-    taken = np.zeros(errors.shape[1], dtype=bool)
-    matches = 0
+        return taken
     for row in errors:
         candidates = np.where(~taken & (row < threshold), row, np.inf)
         best = int(np.argmin(candidates))
         if np.isfinite(candidates[best]):
             taken[best] = True
-            matches += 1
-    return matches
+    return taken
+
+
+def greedy_match(errors: np.ndarray, threshold: float) -> int:
+    """The number of GTs matched by :func:`matched_columns`."""
+    return int(matched_columns(errors, threshold).sum())
 
 
 def assigned_errors(errors: np.ndarray, n_gt: int) -> np.ndarray:

@@ -15,6 +15,7 @@ from hccepose.bop import BopDataset, PoseResult, TestTarget, load_test_targets
 from hccepose.bop.models_dir import load_models_dir
 from hccepose.core.geometry import symmetry_transforms
 from hccepose.evaluate import matching, pose_errors
+from hccepose.evaluate.visibility import scores_by_visibility
 from hccepose.mesh import Mesh
 from hccepose.render import render_object
 
@@ -154,6 +155,7 @@ def compute_target_errors(
                 scores=np.array([e.score for e in ests]),
                 vsd=vsd,
                 gt_ids=[g[0] for g in gts],
+                gt_visib=[float(g[2].visib_fract) for g in gts],
                 **tables,
             )
         )
@@ -176,7 +178,8 @@ def check_gt_models(bop_split, targets: Sequence[TestTarget], dataset: BopDatase
 
 
 def pose_scores(targets: Sequence[matching.TargetErrors], with_vsd: bool = True) -> dict:
-    """bop19 / add_s / adi score blocks, overall and per object."""
+    """bop19 / add_s / adi score blocks, overall and per object; ``curves``; ``by_visibility`` (overall, by the
+    GT instances' visib_fract: :func:`visibility.scores_by_visibility`)."""
 
     def block(group: Sequence[matching.TargetErrors]) -> dict:
         return {
@@ -188,13 +191,14 @@ def pose_scores(targets: Sequence[matching.TargetErrors], with_vsd: bool = True)
 
     scores = block(targets)
     scores["curves"] = matching.recall_curves(targets, with_vsd=with_vsd)
+    scores["by_visibility"] = scores_by_visibility(targets, with_vsd=with_vsd)
     scores["per_object"] = {str(obj): block(group) for obj, group in matching.group_by_object(targets).items()}
     return scores
 
 
 def per_estimate_records(targets: Sequence[matching.TargetErrors]) -> list[dict]:
-    """One record per kept estimate: ids, score, and its errors against its lowest-MSSD GT instance
-    (for picking the best and worst estimates in a report)."""
+    """One record per kept estimate: ids, score, and its errors against its lowest-MSSD GT instance and that
+    instance's visib_fract (for picking the best and worst estimates in a report)."""
     records = []
     for t in targets:
         for i, score in enumerate(t.scores):
@@ -206,5 +210,6 @@ def per_estimate_records(targets: Sequence[matching.TargetErrors]) -> list[dict]
                 "gt_id": int(t.gt_ids[j]), "mssd_mm": float(t.mssd[i, j]), "mspd_px": float(t.mspd[i, j]),
                 "add_s_mm": float(t.add[i, j]), "adi_mm": float(t.adi[i, j]), "diameter": t.diameter,
                 "vsd_mean": float(t.vsd[i, j].mean()) if t.vsd is not None else None,
+                "visib_fract": float(t.gt_visib[j]) if j < len(t.gt_visib) else None,
             })
     return records
