@@ -134,9 +134,11 @@ def test_report_on_predict_and_eval_outputs(run_dir, tmp_path):
     sources = _img_sources(page)
     assert "curves.png" in sources
     assert all((index.parent / s).is_file() for s in sources)
-    # 2 best + 2 worst; each with a full overlay, a zoom and a strip
+    # 2 best + 2 worst; each with a full overlay, a zoom and a code-map figure (the strip linked)
     assert page.count('<div class="sample">') == 4
     assert len([s for s in sources if s.startswith("samples/")]) == 12
+    assert len(re.findall(r'<a href="samples/\w+_strip.png">', page)) == 4
+    assert page.count("GT codes rendered from the mesh at the GT pose") == 4
     # the best estimate is image 1 (0.5 mm off), the worst image 3 (14 mm off)
     best = page.index("best #1")
     assert "image 1, object 1" in page[best:best + 200]
@@ -147,6 +149,16 @@ def test_report_on_predict_and_eval_outputs(run_dir, tmp_path):
     assert np.all(zoom == report.GT_COLOUR, axis=-1).sum() > 20
     strip = cv2.imread(str(index.parent / "samples" / "best_00_strip.png"))
     assert strip.shape[:2] == viz.strip_layout(CROP, CROP)["size"]
+    # the code-map figure: 4 rows (front/back x predicted/GT) of 2 + 8 tiles, each >= 96 px
+    figure = cv2.imread(str(index.parent / "samples" / "best_00_codes.png"))
+    assert figure.shape[0] >= 4 * 96 and figure.shape[1] >= 10 * 96
+    # scores by visibility: every GT is fully visible here, so all 5 instances sit in [0.75, 1]
+    bins = scores["by_visibility"]
+    assert bins["[0.75, 1]"]["instances"] == 5 and bins["[0, 0.25)"]["instances"] == 0
+    vis = page[page.index("Scores by visibility"):]
+    assert f"<td class=key>[0.75, 1]</td><td>5</td><td>{bins['[0.75, 1]']['bop19']['AR']:.3f}</td>" in vis
+    # run.json's checkpoint has no run directory here: the training section says so
+    assert "checkpoint runs/a &lt;b&gt;: no metrics.jsonl" in page
 
 
 def test_report_cli_with_scores_beside_folder(run_dir, tmp_path, capsys):
@@ -212,7 +224,7 @@ def test_sample_selection_and_join():
     picked = report.select_samples(errors, 3)
     assert [(kind, r["im_id"]) for kind, r in picked] == [("best", 1), ("best", 3), ("worst", 2)]
     assert len(report.select_samples(errors, 20)) == 5
-    assert report._relative_error(errors[2]) == math.inf
+    assert report.relative_error(errors[2]) == math.inf
     estimates = [{"scene_id": 0, "im_id": 0, "obj_id": 1, "score": s, "R": [1] * 9, "t": [0, 0, 1], "success": ok}
                  for s, ok in ((0.2, True), (0.9, True), (0.95, False), (0.5, True))]
     groups = report.group_estimates(estimates)
@@ -234,5 +246,84 @@ def test_report_survives_broken_optional_inputs(run_dir, tmp_path):
     assert "coordinate maps coords/000001_000001.npz unreadable" in page
     sources = _img_sources(page)
     assert not any(s.endswith(("_full.png", "_zoom.png")) for s in sources)
-    assert "samples/worst_00_strip.png" in sources
+    assert "samples/worst_00_codes.png" in sources and 'href="samples/worst_00_strip.png"' in page
     assert all((pred / "report" / s).is_file() for s in sources)
+
+
+def _metrics_lines(steps: int, end: dict | None) -> str:
+    records = [{"kind": "train", "step": s, "lr": 1e-3 * s / steps, "loss": 3.0 - s / steps, "mask_loss": 0.5,
+                "code_loss": 0.9, "samples_per_s": 8.0 + s % 3, "elapsed_s": 7.0 * s} for s in range(10, steps + 1, 10)]
+    records += [{"kind": "val", "step": s, "loss": 2.5, "add_s": 0.1 * i, "coord_5": 0.2, "mask_iou": 0.5,
+                 "bit_acc": 0.6, "instances": 4.0, "score": 0.1 * i} for i, s in enumerate((steps // 2, steps))]
+    records.append({"kind": "decode_levels", "step": steps, "decode_levels": 6, "coord_5_by_levels": [0.1] * 8})
+    if end is not None:
+        records.append({"kind": "end", **end})
+    return "".join(json.dumps(r) + "\n" for r in records) + '{"kind": "train", "step": 9\n'  # a torn last line
+
+
+def _pred_with_runs(run_dir, tmp_path, checkpoints):
+    pred = tmp_path / "pred"
+    shutil.copytree(run_dir, pred, ignore=shutil.ignore_patterns("report"))
+    meta = json.loads((pred / "run.json").read_text())
+    (pred / "run.json").write_text(json.dumps({**meta, "checkpoints": checkpoints}))
+    return pred
+
+
+def test_training_section_from_metrics(run_dir, tmp_path):
+    """A 110-step run that hit its time budget (an end record with threads) is flagged undertrained with its
+    steps/s; an older 600-step run (no end record, found through its .pt file) is not."""
+    short, older = tmp_path / "short_run", tmp_path / "older_run"
+    short.mkdir()
+    older.mkdir()
+    threads = {"threads": 1, "switches": [{"step": 40, "from": 2, "to": 1}], "steps_per_s": {"1": 0.2, "2": 0.05}}
+    (short / "metrics.jsonl").write_text(_metrics_lines(110, {"status": "time_budget", "steps": 113,
+                                                              "seconds": 780.0, "threads": threads}))
+    (older / "metrics.jsonl").write_text(_metrics_lines(600, None))
+    (older / "best.pt").write_bytes(b"")
+    pred = _pred_with_runs(run_dir, tmp_path, [str(short), str(older / "best.pt"), str(older / "last.pt")])
+    page = report.write_report(pred, out_dir=tmp_path / "rep", samples=0).read_text()
+    training = page[page.index("<h2>Training</h2>"):page.index("<h2>Scores</h2>")]
+    assert training.count("<h3>") == 2  # the older run's two checkpoints are one run
+    assert training.count("Undertrained network") == 1 and page.count("Undertrained network") == 2  # + the top
+    assert "made only 113 steps (0.14 steps/s over 13.0 min, stopped: time_budget)" in training
+    assert "<td class=key>stopped because</td><td class=key>time_budget</td>" in training
+    assert "<td class=key>wall time</td><td class=key>13.0 min (780 s)</td>" in training
+    assert "<td class=key>decode levels chosen</td><td class=key>6</td>" in training
+    assert "<td class=key>learning rate (peak / last)</td><td class=key>0.001000 / 0.001000</td>" in training
+    assert "&quot;from&quot;: 2" in training and "steps_per_s" in training  # the thread record
+    older_block = training[training.index("<h3>older_run</h3>"):]
+    assert "unknown (older run)" in older_block and "<td class=key>steps</td><td class=key>600</td>" in older_block
+    assert "<td class=key>wall time</td><td class=key>70.0 min (4200 s)</td>" in older_block  # last elapsed_s
+    assert "no thread record" in older_block and "Undertrained" not in older_block
+    assert "1 line(s) of metrics.jsonl were not JSON objects" in older_block
+    for name in ("training_00.png", "training_01.png"):
+        picture = cv2.imread(str(tmp_path / "rep" / name))
+        assert picture is not None and picture.shape[0] >= 500 and picture.shape[1] >= 800
+        assert f'<img src="{name}"' in training
+
+
+def test_code_figure_gt_codes_match_the_crop(run_dir):
+    """GT codes rendered at the pose the saved maps were rendered at equal the saved codes (same crop, K and
+    size); at the true GT pose the finest level of the worst estimate (14 mm off) differs more than the coarsest."""
+    from hccepose.core.geometry import CropBox
+    from hccepose.report import codemaps
+    from hccepose.report.samples import Models
+
+    scores = [json.loads(line) for line in (run_dir / "scores_estimates.jsonl").read_text().splitlines()]
+    worst = next(r for r in scores if r["im_id"] == 3)
+    est = next(json.loads(line) for line in (run_dir / "estimates.jsonl").read_text().splitlines()
+               if json.loads(line)["im_id"] == 3)
+    saved = codemaps.read_maps(run_dir, est["coords_file"])
+    assert isinstance(saved.crop, CropBox) and saved.K.shape == (3, 3)
+    models = Models(json.loads((run_dir / "run.json").read_text())["dataset"], "test")
+    mesh, info = models.mesh(1), models.info(1)
+    pred = saved.surfaces
+    pred.codes, caption = codemaps.predicted_codes(pred, info, "hcce", 8)
+    assert caption == "codes as predicted (sigmoid)"
+    R = np.asarray(est["R"]).reshape(3, 3)
+    same = codemaps.gt_surfaces(mesh, info, saved.K, saved.crop, (R, np.asarray(est["t"])), CROP, "hcce", 8)
+    assert np.array_equal(same.mask, pred.mask)
+    assert np.nanmax(codemaps.level_differences(pred, same, "hcce", 8)) < 2e-3  # float16 rounding only
+    gt = codemaps.gt_surfaces(mesh, info, saved.K, saved.crop, models.gt_pose(worst), CROP, "hcce", 8)
+    diffs = codemaps.level_differences(pred, gt, "hcce", 8)
+    assert diffs.shape == (2, 8) and diffs[0, 7] > diffs[0, 0] + 0.05

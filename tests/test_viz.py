@@ -203,3 +203,16 @@ def test_save_png_round_trip(tmp_path):
     path = viz.save_png(tmp_path / "sub" / "x.png", rgb)
     back = cv2.imread(str(path), cv2.IMREAD_COLOR)[..., ::-1]
     np.testing.assert_array_equal(back, rgb)
+
+
+def test_level_channels_and_tiles():
+    # hcce, 8 levels: C = 24 channels per surface, [x1..x8, y1..y8, z1..z8]; back level 3 = 24 + (2, 10, 18)
+    assert viz.level_channels(1, 2, "hcce", 8) == [26, 34, 42]
+    assert viz.level_channels(0, 0, "cce", 8) == [0, 1, 2] and viz.level_channels(1, 0, "cce", 8) == [3, 4, 5]
+    with pytest.raises(ValueError, match="level"):
+        viz.level_channels(0, 8, "hcce", 8)
+    codes = np.zeros((2, 3, 48))
+    codes[..., [26, 34, 42]] = [1.0, 0.5, 0.0]
+    mask = np.array([[True, False, True], [True, True, False]])
+    tile = viz.level_rgb(codes, 1, 2, "hcce", 8, mask)
+    assert tile[0, 0].tolist() == [255, 128, 0] and tile[0, 1].tolist() == [0, 0, 0]

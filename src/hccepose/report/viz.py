@@ -174,7 +174,7 @@ def strip_layout(h: int, w: int, scheme: str = "hcce", levels: int = 8) -> dict[
     return layout
 
 
-def _codes_hwc(codes, shape: tuple[int, int], channels: int) -> np.ndarray:
+def codes_hwc(codes, shape: tuple[int, int], channels: int) -> np.ndarray:
     """Both surfaces' codes as (h, w, 2C) float, from (2C, h, w) (as predict saves them) or (h, w, 2C)."""
     c = np.asarray(codes, dtype=np.float64)
     if c.shape == (channels, *shape):
@@ -220,10 +220,9 @@ def code_map_strip(
         if xyz.shape != (h, w, 3):
             raise ValueError(f"{name}_xyz must have shape ({h}, {w}, 3) like the mask, got {xyz.shape}")
     if codes is None:
-        both = np.concatenate([codec.encode(np.clip(codec.normalise(surfaces[s], info), 0.0, 1.0), scheme, levels)
-                               for s in ("front", "back")], axis=-1)
+        both = encode_surfaces(surfaces["front"], surfaces["back"], info, scheme, levels)
     else:
-        both = _codes_hwc(codes, (h, w), 2 * channels)
+        both = codes_hwc(codes, (h, w), 2 * channels)
     layout = strip_layout(h, w, scheme, levels)
     strip = np.full((*layout["size"], 3), _BACKGROUND, dtype=np.uint8)
 
@@ -236,11 +235,32 @@ def code_map_strip(
     put("mask", np.repeat(mask[..., None], 3, axis=2).astype(np.uint8) * 255, "mask")
     for s_index, (name, xyz) in enumerate(surfaces.items()):
         put(f"{name}_xyz", coordinate_colours(xyz, info, mask), f"{name} xyz")
-        surface_codes = both[..., s_index * channels:(s_index + 1) * channels]
         for i in range(n_levels):
-            level = surface_codes[..., [i, n_levels + i, 2 * n_levels + i]]
-            put(f"{name}_C{i + 1}", _unit_to_rgb(level, mask), f"{name[0]} C{i + 1}")
+            put(f"{name}_C{i + 1}", level_rgb(both, s_index, i, scheme, levels, mask), f"{name[0]} C{i + 1}")
     return strip
+
+
+def encode_surfaces(front_xyz: np.ndarray, back_xyz: np.ndarray, info: object, scheme: str = "hcce",
+                    levels: int = 8) -> np.ndarray:
+    """Both surfaces' codes (h, w, 2C) of xyz maps (mm): codec.encode of the normalised, clipped coordinates."""
+    return np.concatenate([codec.encode(np.clip(codec.normalise(np.asarray(xyz, dtype=np.float64), info), 0.0,
+                                                1.0), scheme, levels) for xyz in (front_xyz, back_xyz)], axis=-1)
+
+
+def level_channels(surface: int, level: int, scheme: str = "hcce", levels: int = 8) -> list[int]:
+    """The channels (x, y, z) of code level ``level`` (0-based) of ``surface`` (0 front, 1 back) in the
+    order [front x1..xL, y1..yL, z1..zL, back ...]."""
+    channels = codec.code_channels(scheme, levels)
+    n = channels // 3
+    if not (0 <= level < n and surface in (0, 1)):
+        raise ValueError(f"level must be in 0..{n - 1} and surface 0 or 1, got {level} and {surface}")
+    return [surface * channels + level, surface * channels + n + level, surface * channels + 2 * n + level]
+
+
+def level_rgb(codes: np.ndarray, surface: int, level: int, scheme: str, levels: int, mask: np.ndarray) -> np.ndarray:
+    """Code level ``level`` of ``surface`` of (h, w, 2C) codes as an RGB tile: (x, y, z) codes as (R, G, B),
+    black outside ``mask``."""
+    return _unit_to_rgb(codes[..., level_channels(surface, level, scheme, levels)], np.asarray(mask, dtype=bool))
 
 
 def save_png(path: str | Path, rgb: np.ndarray) -> Path:
