@@ -58,3 +58,44 @@ def test_predict_split_writes_outputs_and_skips_bad_images(tmp_path, caplog):
     assert run["detections"] == "gt-oracle"
     timings = json.loads((tmp_path / "pred" / "timings.json").read_text())
     assert timings["n_images"] == 2 and np.isfinite(timings["network"]["median_ms"])
+
+
+def test_image_mode_takes_strategy_and_no_coords(tmp_path):
+    """``predict --image`` passes --strategy to the estimator and honours --no-coords, like split mode."""
+    from pathlib import Path
+
+    from hccepose.bop import write_rgb
+    from hccepose.cli import main
+
+    ckpt = Path(__file__).parent / "data" / "checkpoint_v1_lite.pt"  # obj_id 1, lite, 32 -> 16 px
+    image = tmp_path / "img.png"
+    write_rgb(image, np.random.default_rng(0).integers(0, 255, (96, 128, 3), dtype=np.uint8))
+    boxes = tmp_path / "boxes.json"
+    boxes.write_text(json.dumps([{"obj_id": 1, "bbox": [40, 30, 40, 36]}]))
+    common = ["predict", "--image", str(image), "--K", "150,150,64,48", "--boxes", str(boxes),
+              "--checkpoints", str(ckpt)]
+    assert main(common + ["--out", str(tmp_path / "a"), "--strategy", "f", "--no-coords"]) == 0
+    run = json.loads((tmp_path / "a" / "run.json").read_text())
+    assert run["strategy"] == "f" and run["complete"] is True
+    records = [json.loads(line) for line in (tmp_path / "a" / "estimates.jsonl").read_text().splitlines()]
+    assert len(records) == 1 and records[0]["coords_file"] is None
+    assert not list((tmp_path / "a").glob("coords/*.npz"))
+    assert main(common + ["--out", str(tmp_path / "b")]) == 0
+    assert json.loads((tmp_path / "b" / "run.json").read_text())["strategy"] == "bfu"
+    record = json.loads((tmp_path / "b" / "estimates.jsonl").read_text().splitlines()[0])
+    assert (tmp_path / "b" / record["coords_file"]).is_file()
+
+
+def test_help_texts_name_real_options(capsys):
+    """eval --help points at what predict really writes (coords/, --no-coords), not a --save-coords flag;
+    report --help says it takes a prediction folder, not a training run directory."""
+    from hccepose.cli import main
+
+    assert main(["eval", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split()).replace("- ", "-")  # argparse may wrap at a hyphen
+    assert "--save-coords" not in text and "PRED_DIR/coords" in text and "--no-coords" in text
+    assert main(["predict", "--help"]) == 0
+    assert "--save-coords" not in capsys.readouterr().out
+    assert main(["report", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--out folder of `hccepose predict`" in text and "not a training run directory" in text

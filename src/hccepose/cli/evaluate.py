@@ -13,7 +13,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", default="test", help="split folder name (default: test)")
     parser.add_argument("--results", required=True, help="BOP results CSV (METHOD_DATASET-SPLIT.csv)")
     parser.add_argument("--segmentation", help="COCO-style segmentation JSON of predicted masks")
-    parser.add_argument("--coords", help="folder of saved coordinate maps (from hccepose predict --save-coords)")
+    parser.add_argument("--coords", help="coordinate-maps folder: PRED_DIR/coords, which `hccepose predict` "
+                                         "writes by default (not with --no-coords); adds coordinate accuracy")
     parser.add_argument("--targets", help="test_targets_bop19.json (default: the dataset's, else from the GT)")
     parser.add_argument("--no-vsd", action="store_true", help="skip VSD (no depth images); AR = mean(MSSD, MSPD)")
     parser.add_argument("--out", default="scores.json", help="where to write the scores JSON")

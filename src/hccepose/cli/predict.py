@@ -27,8 +27,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--boxes", help="single-image mode: JSON list of {obj_id, bbox, score}")
     parser.add_argument("--method", default="hccepose", help="method name in the CSV file name (no '_')")
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
-    parser.add_argument("--strategy", default="bfu", choices=("f", "b", "bf", "bfu"), help="PnP strategy")
-    parser.add_argument("--no-coords", action="store_true", help="do not save coordinate maps")
+    parser.add_argument("--strategy", default="bfu", choices=("f", "b", "bf", "bfu"),
+                        help="PnP strategy (split and --image mode)")
+    parser.add_argument("--no-coords", action="store_true",
+                        help="do not save the coordinate maps (OUT/coords/*.npz, saved by default; what "
+                             "`eval --coords` and the report's code maps read), in split and --image mode")
     parser.add_argument("--max-images", type=positive_int, help="process at most this many images (>= 1; "
                                                                  "default all)")
 
@@ -66,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
         if not (args.K and args.boxes):
             raise ValueError("single-image mode needs --image, --K and --boxes")
         summary = predict_image(args.image, parse_K(args.K), load_boxes_file(args.boxes), args.checkpoints,
-                                args.out, device=args.device, method=args.method)
+                                args.out, device=args.device, method=args.method, strategy=args.strategy,
+                                save_coords=not args.no_coords)
     else:
         if not args.dataset:
             raise ValueError("give --dataset (split mode) or --image (single-image mode)")

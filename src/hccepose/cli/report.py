@@ -9,8 +9,17 @@ from hccepose.core.io import check_plain_name
 from hccepose.report.page import write_report
 
 
+DESCRIPTION = (
+    "write an HTML report for a prediction folder: PRED_DIR is the --out folder of `hccepose predict` (with "
+    "run.json), scored by `hccepose eval`, not a training run directory; the training runs are found through "
+    "the checkpoints listed in PRED_DIR/run.json and their metrics.jsonl"
+)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("pred_dir", metavar="PRED_DIR", help="folder written by `hccepose predict --out`")
+    parser.description = DESCRIPTION
+    parser.add_argument("pred_dir", metavar="PRED_DIR",
+                        help="prediction folder written by `hccepose predict --out` (not a training run directory)")
     parser.add_argument("--scores", help="scores JSON from `hccepose eval` (default: PRED_DIR/scores.json, "
                                          "else PRED_DIR/../scores.json)")
     parser.add_argument("--dataset", help="BOP dataset folder (default: from PRED_DIR/run.json)")

@@ -203,24 +203,28 @@ def _target_images(dataset: BopDataset, split: str, targets_json, obj_ids) -> li
 
 def predict_image(image_path: str | Path, K: np.ndarray, boxes: Sequence[BoxDetection],
                   checkpoints: Sequence[str | Path], out_dir: str | Path, device: str = "cpu",
-                  method: str = "hccepose") -> PredictSummary:
-    """One image file with given boxes; writes the same files (scene_id = im_id = 0)."""
+                  method: str = "hccepose", strategy: str = "bfu", save_coords: bool = True,
+                  estimator: Estimator | None = None) -> PredictSummary:
+    """One image file with given boxes; writes the same files (scene_id = im_id = 0), with the PnP
+    ``strategy`` and the coordinate maps (coords/) unless ``save_coords`` is False, as in :func:`predict_split`."""
     from hccepose.bop import read_rgb
 
     check_plain_name(method, "--method")
     csv_name = results_filename(method, "image", "test")
     image = read_rgb(image_path)
-    estimator = Estimator.from_checkpoints(checkpoints, device=device)
+    estimator = estimator or Estimator.from_checkpoints(checkpoints, device=device, strategy=strategy)
     unknown = sorted({b.obj_id for b in boxes} - set(estimator.obj_ids))
     if unknown:
         log.warning("%d of %d boxes are of objects %s that no checkpoint covers (checkpoints: %s); they are "
                     "ignored", sum(b.obj_id in unknown for b in boxes), len(boxes), unknown, estimator.obj_ids)
-    writer = PredictionWriter(Path(out_dir), csv_name=csv_name)
+    writer = PredictionWriter(Path(out_dir), save_coords=save_coords, csv_name=csv_name)
     start = time.perf_counter()
     estimates = estimator.estimate(image, K, boxes)
     writer.add_image(0, 0, K, estimates, time.perf_counter() - start)
     meta = {"method": method, "image": str(image_path), "checkpoints": [str(c) for c in checkpoints],
-            "detections": "given boxes", "device": device}
+            "detections": "given boxes", "device": device, "strategy": estimator.strategy,
+            "obj_ids": estimator.obj_ids, "scheme": {o: n.scheme for o, n in estimator.networks.items()},
+            "levels": {o: n.levels for o, n in estimator.networks.items()}}
     return writer.finish(csv_name, meta)
 
 
