@@ -8,7 +8,6 @@ from hccepose.cli._args import non_negative_int
 from hccepose.core.io import check_plain_name
 from hccepose.report.page import write_report
 
-
 DESCRIPTION = (
     "write an HTML report for a prediction folder: PRED_DIR is the --out folder of `hccepose predict` (with "
     "run.json), scored by `hccepose eval`, not a training run directory; the training runs are found through "
