@@ -252,7 +252,8 @@ def test_report_survives_broken_optional_inputs(run_dir, tmp_path):
 
 def _metrics_lines(steps: int, end: dict | None) -> str:
     records = [{"kind": "train", "step": s, "lr": 1e-3 * s / steps, "loss": 3.0 - s / steps, "mask_loss": 0.5,
-                "code_loss": 0.9, "samples_per_s": 8.0 + s % 3, "elapsed_s": 7.0 * s} for s in range(10, steps + 1, 10)]
+                "code_loss": 0.9, "samples_per_s": 8.0 + s % 3, "elapsed_s": 7.0 * s, "threads": 2 if s < 40 else 1}
+               for s in range(10, steps + 1, 10)]
     records += [{"kind": "val", "step": s, "loss": 2.5, "add_s": 0.1 * i, "coord_5": 0.2, "mask_iou": 0.5,
                  "bit_acc": 0.6, "instances": 4.0, "score": 0.1 * i} for i, s in enumerate((steps // 2, steps))]
     records.append({"kind": "decode_levels", "step": steps, "decode_levels": 6, "coord_5_by_levels": [0.1] * 8})
@@ -276,7 +277,7 @@ def test_training_section_from_metrics(run_dir, tmp_path):
     short.mkdir()
     older.mkdir()
     threads = {"threads": 1, "switches": [{"step": 40, "from": 2, "to": 1}], "steps_per_s": {"1": 0.2, "2": 0.05}}
-    (short / "metrics.jsonl").write_text(_metrics_lines(110, {"status": "time_budget", "steps": 113,
+    (short / "metrics.jsonl").write_text(_metrics_lines(110, {"status": "time_budget", "step": 113,
                                                               "seconds": 780.0, "threads": threads}))
     (older / "metrics.jsonl").write_text(_metrics_lines(600, None))
     (older / "best.pt").write_bytes(b"")

@@ -39,9 +39,10 @@ class TrainingRun:
 
     @property
     def steps(self) -> int | None:
-        """Steps made: the end record's, else the last logged step."""
-        if self.end is not None and _number(self.end.get("steps")) is not None:
-            return int(self.end["steps"])
+        """Steps made: the end record's (``steps``, or its ``step``), else the last logged step."""
+        for key in ("steps", "step"):
+            if self.end is not None and _number(self.end.get(key)) is not None:
+                return int(self.end[key])
         logged = [r["step"] for r in self.train + self.val if _number(r.get("step")) is not None]
         return int(max(logged)) if logged else None
 
@@ -201,6 +202,12 @@ def plot_training(run: TrainingRun, path: Path) -> Path | None:
         ax.plot(x, y)
         _panel(ax, title)
         ax.set_ylim(bottom=0)
+    x, y = _series(run.train, "threads")
+    if len(x):  # the thread count in use, on the throughput panel
+        twin = ax.twinx()
+        twin.step(x, y, "r-", where="post", alpha=0.6)
+        twin.set_ylabel("threads", color="r")
+        twin.set_ylim(0, max(y.max(), 1) + 1)
     fig.tight_layout()
     return save_figure(fig, path)
 
