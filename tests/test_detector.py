@@ -171,3 +171,14 @@ def test_bad_input(tiny, tmp_path, capsys, caplog):
     assert main(["detector", "eval", "--dataset", str(tiny), "--split", "test", "--detections",
                  str(tmp_path / "missing.json")]) == 2
     assert BopDataset(tiny).models_info  # the dataset itself was left as it was
+
+
+@pytest.mark.parametrize("preset", ["cpu", "gpu"])
+def test_presets_forward(preset):
+    cfg = preset_config(preset, [3, 5])
+    net = build_detector(cfg).eval()
+    with torch.no_grad():
+        heat, dist = net(torch.zeros(1, 3, 96, 128))
+    assert heat.shape == (1, 2, 24, 32) and dist.shape == (1, 4, 24, 32) and bool((dist > 0).all())
+    with pytest.raises(ValueError, match="unknown detector preset"):
+        preset_config("tpu", [1])
