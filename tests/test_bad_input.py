@@ -315,6 +315,22 @@ CASES = [
     Case("demo unknown object", DEMO + " --object nosuch", words=("--object", "nosuch")),
     Case("demo device cuda:99", DEMO + " --device cuda:99", words=("--device",)),
     Case("demo train scenes zero", DEMO.replace("--train-scenes 1", "--train-scenes 0"), words=("--train-scenes",)),
+    # ---- detector
+    Case("detector no action", "detector", words=("ACTION",)),
+    Case("detector train dataset missing", "detector train --dataset {case}/none --out {out}", words=("none",)),
+    Case("detector train obj-ids 99", "detector train --dataset {base}/ds --split test --obj-ids 99 --out {out}",
+         words=("--obj-ids [99]",)),
+    Case("detector train iterations zero", "detector train --dataset {base}/ds --iterations 0 --out {out}",
+         words=("--iterations", ">= 1")),
+    Case("detector predict junk checkpoint", "detector predict --dataset {base}/ds --split test --checkpoint "
+         "{base}/junk.bin --out {out}/d.json", words=("detector checkpoint", "junk.bin")),
+    Case("detector predict min-score", "detector predict --dataset {base}/ds --split test --checkpoint "
+         "{base}/junk.bin --min-score 2 --out {out}/d.json", words=("--min-score", "[0, 1]")),
+    Case("detector eval detections missing", "detector eval --dataset {base}/ds --split test --detections "
+         "{case}/none.json", words=("no such file",)),
+    Case("detector eval plain coco, no map", "detector eval --dataset {base}/ds --split test --detections "
+         "{case}/coco.json", words=("--image-map",), setup=lambda c: (c / "coco.json").write_text(
+             '[{"image_id": 1, "category_id": 1, "bbox": [0, 0, 5, 5], "score": 0.5}]')),
     # ---- the command itself
     Case("no command", "", words=()),
     Case("unknown command", "nosuch", words=("invalid choice",)),
