@@ -15,7 +15,7 @@ import json
 import logging
 import time
 
-from hccepose.cli._args import check_device, fraction, positive_float, positive_int
+from hccepose.cli._args import check_device, fraction, non_negative_int, positive_float, positive_int
 
 log = logging.getLogger(__name__)
 
@@ -29,7 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--obj-ids", dest="obj_ids", type=int, nargs="+", help="objects (classes) [all of the dataset]")
     t.add_argument("--preset", choices=("cpu", "gpu"), default="cpu",
                    help="cpu: half resolution, learns within minutes; gpu: full resolution, ResNet34 [cpu]")
-    t.add_argument("--iterations", type=positive_int, default=2000, help="training steps [2000]")
+    t.add_argument("--iterations", type=positive_int,
+                   help="training steps [cpu preset 900 (about 6 min on 2 cores), gpu 10000]")
     t.add_argument("--minutes", type=positive_float, help="time budget: stop (and checkpoint) after M minutes")
     t.add_argument("--batch-size", dest="batch_size", type=positive_int, default=16, help="per process [16]")
     t.add_argument("--lr", type=positive_float, default=2e-3, help="Adam learning rate (cosine decay) [2e-3]")
@@ -42,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--amp", action=argparse.BooleanOptionalAction, default=True,
                    help="mixed precision (float16 on CUDA, bfloat16 on CPUs with AMX / AVX512-BF16) [on]")
     t.add_argument("--checkpoint-interval", dest="checkpoint_interval", type=positive_int, default=200)
-    t.add_argument("--workers", type=int, default=0, help="data-loading processes [0]")
+    t.add_argument("--workers", type=non_negative_int, default=0, help="data-loading processes [0]")
     t.add_argument("--threads", type=positive_int, help="CPU threads (default: the governor chooses)")
     t.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
     t.add_argument("--seed", type=int, default=0)

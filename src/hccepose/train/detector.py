@@ -41,31 +41,43 @@ from hccepose.data.augment import seed_ops
 from hccepose.detect.checkpoint import CHECKPOINT_NAME, load_detector_checkpoint, save_detector_checkpoint
 from hccepose.detect.network import DetectorConfig, build_detector, load_pretrained_backbone, preset_config
 from hccepose.detect.targets import detection_loss, encode_targets
-from hccepose.train.distributed import barrier, close_distributed, init_distributed, resolve_device
+from hccepose.train.distributed import (
+    DistContext,
+    all_true,
+    barrier,
+    close_distributed,
+    init_distributed,
+    resolve_device,
+)
 from hccepose.train.logs import MetricsLogger, ProgressBar
 from hccepose.train.precision import adam_optimizer, amp_enabled, autocast_context
-from hccepose.train.schedule import lr_factor, over_budget, progress, projected_total
+from hccepose.train.schedule import lr_factor, progress, projected_total
 
 log = logging.getLogger(__name__)
 
 
+#: default training steps per preset: cpu sized to about 6 minutes on 2 idle cores (benchmarks/detector.py
+#: measures time and AP); gpu a longer schedule at full resolution
+PRESET_ITERATIONS = {"cpu": 900, "gpu": 10000}
+
+
 @dataclass
 class DetectorTrainConfig:
-    """Every setting of a detector run (``batch_size`` is per process). Field names shared with
-    :class:`hccepose.config.TrainConfig` (iterations, minutes, lr_schedule, warmup_steps, lr_final_factor, amp)
-    mean the same and drive the same schedule code."""
+    """Every setting of a detector run (``batch_size`` is per process). ``iterations``, ``minutes``,
+    ``lr_schedule``, ``warmup`` (share of the run) and ``lr_final_factor`` are the fields of
+    :class:`hccepose.train.schedule.Schedule`: the pose trainer's schedule code runs on them."""
 
     dataset: str
     out: str
     split: str = "train_pbr"
     obj_ids: tuple[int, ...] | None = None
     preset: str = "cpu"
-    iterations: int = 2000
+    iterations: int | None = None  # None: PRESET_ITERATIONS[preset]
     minutes: float | None = None
     batch_size: int = 16
     lr: float = 2e-3
     lr_schedule: str = "cosine"
-    warmup_steps: int = 50
+    warmup: float = 0.05
     lr_final_factor: float = 0.02
     box_weight: float = 5.0
     scale_range: tuple[float, float] = (0.6, 1.5)
@@ -82,6 +94,10 @@ class DetectorTrainConfig:
     tensorboard: bool = True
     progress: bool = True
 
+    def __post_init__(self) -> None:
+        if self.iterations is None:
+            self.iterations = PRESET_ITERATIONS.get(self.preset, PRESET_ITERATIONS["cpu"])
+
     def validate(self) -> None:
         """ValueError naming the first bad setting."""
         if self.iterations < 1 or self.batch_size < 1 or self.checkpoint_interval < 1 or self.log_interval < 1:
@@ -90,6 +106,8 @@ class DetectorTrainConfig:
             raise ValueError(f"minutes must be > 0, got {self.minutes}")
         if not (self.lr > 0 and math.isfinite(self.lr)):
             raise ValueError(f"lr must be a finite number > 0, got {self.lr}")
+        if not 0.0 <= self.warmup < 1.0:
+            raise ValueError(f"warmup must be a share of the run in [0, 1), got {self.warmup}")
         if self.lr_schedule not in ("constant", "cosine"):
             raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
         lo, hi = self.scale_range
@@ -299,29 +317,28 @@ def train_detector(cfg: DetectorTrainConfig, resume: bool = False) -> DetectorTr
                      cfg.dataset, cfg.split, list(obj_ids), cfg.preset, step)
         history, status, loss_value = [], "completed", None
         logger = MetricsLogger(run_dir, cfg.tensorboard, ctx.main)
-        bar = ProgressBar(cfg.progress and ctx.main, cfg.iterations, step, "detector")
+        bar = ProgressBar(cfg.progress and ctx.main, cfg.iterations, step, "detector",
+                          log_seconds=30.0 if ctx.main else None)
         governor = ThreadGovernor(fixed=cfg.threads) if device.type == "cpu" else None
-        amp = amp_enabled(cfg, device)  # type: ignore[arg-type]  (the schedule fields TrainConfig has)
-        start_step, window, t_run = step, [], time.monotonic()
+        amp = amp_enabled(cfg.amp, device)
+        start_step, window, t_run, bad_in_row = step, [], time.monotonic(), 0
         net.train()
         for images, heat, boxes, weight in loader:
-            elapsed = time.monotonic() - t_run
-            if over_budget(elapsed, cfg):  # type: ignore[arg-type]
+            frac = progress(step, time.monotonic() - t_run, cfg, ctx, device)
+            if cfg.minutes is not None and frac >= 1.0:  # the same on every rank (progress is all-reduced)
                 status = "time_budget"
                 break
-            frac = progress(step, elapsed, cfg, ctx, device)  # type: ignore[arg-type]
             for g in opt.param_groups:
-                g["lr"] = cfg.lr * lr_factor(cfg, step, frac)  # type: ignore[arg-type]
-            x = normalise_images(images.to(device), channels_last=True)
-            with autocast_context(device, amp):
-                heat_logits, dist = net(x)
-            losses = detection_loss(heat_logits, dist, heat.to(device), boxes.to(device), weight.to(device),
-                                    net_cfg.stride, cfg.box_weight)
-            opt.zero_grad(set_to_none=True)
-            losses["loss"].backward()
-            opt.step()
+                g["lr"] = cfg.lr * lr_factor(cfg, step, frac)
+            losses = _train_step(net, opt, (images, heat, boxes, weight), net_cfg, cfg, device, amp, ctx)
             step += 1
-            window.append({k: float(v.detach()) for k, v in losses.items()})
+            if losses is None:  # the batch is used up without an update (a resumed run skips it too)
+                bad_in_row += 1
+                if bad_in_row >= 10:
+                    raise RuntimeError(f"detector training diverged: 10 non-finite losses in a row by step {step}")
+                continue
+            bad_in_row = 0
+            window.append(losses)
             if governor is not None:
                 governor.step_done()
             if step % cfg.log_interval == 0 or step == cfg.iterations:
@@ -333,7 +350,7 @@ def train_detector(cfg: DetectorTrainConfig, resume: bool = False) -> DetectorTr
                 logger.write(rec)
                 window = []
             total = projected_total(step, step - start_step, time.monotonic() - t_run, cfg) \
-                if cfg.minutes is not None else None  # type: ignore[arg-type]
+                if cfg.minutes is not None else None
             bar.update(window[-1]["loss"] if window else loss_value, total)
             if step % cfg.checkpoint_interval == 0 and ctx.main:
                 _save(run_dir, net, opt, net_cfg, step, "running", meta)
@@ -346,6 +363,24 @@ def train_detector(cfg: DetectorTrainConfig, resume: bool = False) -> DetectorTr
                                    time.monotonic() - t0, history)
     finally:
         close_distributed(ctx)
+
+
+def _train_step(net: torch.nn.Module, opt: torch.optim.Optimizer, batch: list[torch.Tensor],
+                net_cfg: DetectorConfig, cfg: DetectorTrainConfig, device: torch.device, amp: bool,
+                ctx: DistContext) -> dict[str, float] | None:
+    """One optimiser step on a batch (images, heat, boxes, weight); None (no update, a warning) when the loss
+    is not finite on some rank."""
+    images, heat, boxes, weight = (t.to(device, non_blocking=True) for t in batch)
+    with autocast_context(device, amp):
+        heat_logits, dist = net(normalise_images(images, channels_last=True))
+    losses = detection_loss(heat_logits, dist, heat, boxes, weight, net_cfg.stride, cfg.box_weight)
+    opt.zero_grad(set_to_none=True)
+    if not all_true(bool(torch.isfinite(losses["loss"])), ctx, device):
+        log.warning("non-finite detector loss: step skipped")
+        return None
+    losses["loss"].backward()
+    opt.step()
+    return {k: float(v.detach()) for k, v in losses.items()}
 
 
 def _save(run_dir: Path, net: torch.nn.Module, opt: torch.optim.Optimizer, net_cfg: DetectorConfig, step: int,
