@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import time
 
 from hccepose.cli._args import check_device, fraction, non_negative_int, positive_float, positive_int
@@ -94,6 +95,8 @@ def _train(args: argparse.Namespace) -> int:
         checkpoint_interval=args.checkpoint_interval, pretrained_backbone=args.pretrained_backbone,
         tensorboard=not args.no_tensorboard, progress=not args.no_progress)
     r = train_detector(cfg, resume=args.resume)
+    if int(os.environ.get("RANK", "0")) != 0:  # under torchrun, one summary (rank 0's)
+        return 0
     print(json.dumps({"run_dir": str(r.run_dir), "checkpoint": str(r.checkpoint), "steps": r.steps,
                       "status": r.status, "final_loss": r.final_loss, "seconds": round(r.seconds, 1)}))
     return 0
