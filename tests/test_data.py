@@ -222,8 +222,9 @@ def test_step_sampler_resumes_and_splits_ranks():
 
 
 def test_train_config_files_round_trip(tmp_path):
-    cfg = TrainConfig(dataset="/data/x", obj_id=3, preset="small", input_size=64, network={"decoder_channels": 16},
-                      val_scenes=[4, 5], dzi_scale=(0.8, 1.2), minutes=2.5)
+    cfg = TrainConfig.from_dict({"dataset": "/data/x", "obj_id": 3, "preset": "small", "input_size": 64,
+                                 "overrides": {"decoder_channels": 16}, "val_scenes": [4, 5],
+                                 "dzi_scale": (0.8, 1.2), "minutes": 2.5})
     for name in ("c.yaml", "c.toml", "c.json"):
         path = save_config(cfg, tmp_path / name)
         assert load_config(path) == cfg
@@ -234,7 +235,7 @@ def test_train_config_files_round_trip(tmp_path):
     with pytest.raises(ConfigError, match="lr"):
         load_config(tmp_path / "bad2.toml")
     with pytest.raises(ConfigError, match="batch_size"):
-        TrainConfig(batch_size=0)
+        TrainConfig.from_dict({"batch_size": 0})
 
 
 def test_augmentation_ops_fire_independently():
@@ -260,4 +261,4 @@ def test_crop_settings_defaults_are_the_train_configs():
 
     data, cfg = CropSettings(), TrainConfig()
     for name in ("crop_scale", "dzi", "dzi_shift", "dzi_scale", "augment", "augment_p", "cache_images"):
-        assert getattr(data, name) == getattr(cfg, name), name
+        assert getattr(data, name) == getattr(cfg.data, name), name

@@ -91,6 +91,25 @@ def test_parse_threads_rejects_bad_values(value):
         parse_threads(value)
 
 
+def test_set_threads_in_a_forked_process_after_the_parent_used_threads_does_not_hang():
+    """A DDP rank or loader worker is a forked process: setting threads there must not deadlock (OpenCV's
+    setNumThreads and numba's OpenMP start-up do, after the parent ran their thread pools)."""
+    import multiprocessing as mp
+
+    import cv2
+    import numpy as np
+    import torch
+
+    cv2.GaussianBlur(np.zeros((1000, 1000, 3), np.uint8), (31, 31), 5)
+    torch.ones(512, 512) @ torch.ones(512, 512)
+    proc = mp.get_context("fork").Process(target=set_threads, args=(1,))
+    proc.start()
+    proc.join(timeout=30)
+    if proc.exitcode is None:
+        proc.kill()
+    assert proc.exitcode == 0
+
+
 def test_set_threads_sets_torch():
     import torch
 

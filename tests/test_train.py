@@ -29,7 +29,7 @@ def _cfg(root, out, **changes) -> TrainConfig:
                 workers=0, out=str(out), log_interval=1, progress=False, tensorboard=False, seed=1,
                 checkpoint_interval=100)
     base.update(changes)
-    return TrainConfig(**base)
+    return TrainConfig.from_dict(base)
 
 
 def _params(model: torch.nn.Module) -> dict[str, torch.Tensor]:
@@ -49,7 +49,7 @@ def test_training_lowers_loss_and_raises_bit_accuracy(root, tmp_path):
     ds = BopDataset(root)
     mesh, info = load_object(ds, TINY_OBJ_ID)
     train_ds, _ = build_datasets(cfg, network_config(cfg), mesh, info, ds)
-    torch.manual_seed(cfg.seed)  # the initial weights train() starts from
+    torch.manual_seed(cfg.run.seed)  # the initial weights train() starts from
     before = evaluate_crops(build_network(network_config(cfg)), train_ds, None, torch.device("cpu"), pnp=False)
     result = train(cfg)
     assert result.status == "completed" and result.steps == 60
@@ -210,11 +210,15 @@ def test_cli_lite_preset_with_the_cpu_schedule(root, tmp_path):
     out = tmp_path / "lite"
     assert main(["train", "--dataset", str(root), "--obj-id", "1", "--preset", "lite", "--input-size", "32",
                  "--iterations", "3", "--batch-size", "2", "--workers", "0", "--lr-schedule", "cosine",
-                 "--warmup-steps", "2", "--cache-images", "--no-channels-last", "--out", str(out),
-                 "--no-progress"]) == 0
+                 "--warmup", "0.5", "--cache-images", "--no-channels-last", "--out", str(out),
+                 "--no-progress", "--threads", "1"]) == 0
     cfg = load_config(out / "config.yaml")
-    assert (cfg.preset, cfg.lr_schedule, cfg.warmup_steps, cfg.cache_images) == ("lite", "cosine", 2, True)
-    assert cfg.channels_last is False
+    assert (cfg.network.preset, cfg.optim.lr_schedule, cfg.optim.warmup, cfg.data.cache_images) == \
+        ("lite", "cosine", 0.5, True)
+    assert cfg.network.channels_last is False and cfg.run.threads == "1"
+    end = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()][-1]
+    assert end["kind"] == "end" and end["status"] == "completed" and end["step"] == 3
+    assert end["threads"]["threads"] == 1 and not end["threads"]["adaptive"]
     ckpt = load_checkpoint(out / "last.pt")
     assert ckpt.network.backbone == "lite" and ckpt.input_size == 32 and ckpt.step == 3
 
@@ -222,24 +226,40 @@ def test_cli_lite_preset_with_the_cpu_schedule(root, tmp_path):
 def test_time_budget_progress_total():
     from hccepose.train.schedule import projected_total
 
-    cfg = TrainConfig(minutes=2.0, iterations=10_000)
+    cfg = TrainConfig.from_dict({"minutes": 2.0, "iterations": 10_000}).optim
     # 100 steps in the first 60 s of a 120 s budget: 100 more at this pace
     assert projected_total(100, 100, 60.0, cfg) == 200
-    assert projected_total(100, 100, 60.0, TrainConfig(minutes=2.0, iterations=150)) == 150
+    assert projected_total(100, 100, 60.0, TrainConfig.from_dict({"minutes": 2.0, "iterations": 150}).optim) == 150
     assert projected_total(0, 0, 0.0, cfg) == 10_000
 
 
 def test_lr_schedule_warms_up_then_follows_the_cosine_to_its_floor():
     from hccepose.train.schedule import lr_factor
 
-    cfg = TrainConfig(lr_schedule="cosine", warmup_steps=10, lr_final_factor=0.1, iterations=100)
-    assert lr_factor(cfg, 0, 0.0) == pytest.approx(0.1)  # warm-up: (step + 1) / 10
+    cfg = TrainConfig.from_dict({"lr_schedule": "cosine", "warmup": 0.1, "lr_final_factor": 0.1,
+                                 "iterations": 100}).optim
+    assert lr_factor(cfg, 0, 0.0) == pytest.approx(0.1)  # warm-up over 10 % of 100 steps: (step + 1) / 10
     assert lr_factor(cfg, 9, 0.09) == pytest.approx(0.1 + 0.9 * 0.5 * (1 + np.cos(np.pi * 0.09)))
     assert lr_factor(cfg, 50, 0.5) == pytest.approx(0.55)  # half way: the mean of 1 and the floor
     assert lr_factor(cfg, 99, 1.0) == pytest.approx(0.1) and lr_factor(cfg, 99, 1.7) == pytest.approx(0.1)
-    assert lr_factor(TrainConfig(), 5, 0.5) == 1.0  # the paper's default: constant
+    assert lr_factor(TrainConfig().optim, 5, 0.5) == 1.0  # the paper's default: constant
     with pytest.raises(ValueError, match="lr_schedule"):
-        TrainConfig(lr_schedule="step")
+        TrainConfig.from_dict({"lr_schedule": "step"})
+
+
+def test_time_budget_warms_up_on_the_same_clock_as_the_decay():
+    """A time-budgeted run warms up over its warm-up share of the budget, however few steps a slow machine
+    makes in it: the issue's 100 warm-up steps took 88 % of a slow run's budget and the rate peaked at a quarter
+    of lr. Here 20 steps fill 10 % of the budget, the same as a fast machine's 2,000."""
+    from hccepose.train.schedule import lr_factor
+
+    optim = TrainConfig.from_dict({"lr_schedule": "cosine", "warmup": 0.02, "lr_final_factor": 0.0,
+                                   "iterations": 1_000_000, "minutes": 10.0}).optim
+    slow = [lr_factor(optim, step, progress=step / 200) for step in range(200)]  # 200 steps fill the budget
+    fast = [lr_factor(optim, step, progress=step / 20_000) for step in range(20_000)]
+    assert max(slow) == pytest.approx(max(fast), abs=0.01) and max(slow) > 0.99
+    assert np.argmax(slow) / 200 == pytest.approx(np.argmax(fast) / 20_000, abs=0.01)  # the peak at 2 % of the run
+    assert slow[-1] == pytest.approx(0.0, abs=1e-3)
 
 
 def test_cosine_run_logs_the_decaying_rate(root, tmp_path):

@@ -37,20 +37,9 @@ class DemoConfig:
     train_distractors: int = 3  # other objects in each scene (occluders)
     test_distractors: int = 5
     placement: str = "resting"  # objects at rest on the table, as physics drops them (synth --placement)
-    # CPU-budget training (the paper: resnet34 at 256 px, 8 levels, lr 2e-4 constant, predicted-mask code loss,
-    # ~50k GPU iterations): the narrow "lite" network at 64 -> 32 px, 4 code levels (the ones a few thousand
-    # steps can learn), batch 32 (5.1 ms per sample against 7.1 at batch 16 on 2 cores), a warmed-up cosine
-    # from 6e-3, GT-mask code loss; bfloat16 where the CPU has it.
-    preset: str = "lite"
-    levels: int = 4
+    # training: config.RECIPES["cpu"] (the lite network, 4 levels, batch 32, a warmed-up cosine from lr 6e-3, the
+    # code loss on the GT mask, the colour chain on half the crops), within the ``minutes`` budget
     batch_size: int = 32
-    lr: float = 6e-3
-    lr_schedule: str = "cosine"
-    warmup_steps: int = 100
-    code_mask: str = "gt"
-    # the GDR-Net colour chain on half the crops, not 80 % (TrainConfig.augment_p): the test split comes from
-    # the same renderer, and in a 13-minute run the chain's cost in fit outweighed its robustness
-    augment_p: float = 0.5
     workers: int = 2  # synthesis processes
     loader_workers: int = 0  # data loading in the training process: on 2 cores a loader process beside the
     # network's two threads slows both (1-minute runs: 436 steps with 1 worker, 516 with none)
@@ -131,13 +120,11 @@ def build_dataset(cfg: DemoConfig, obj: str, dataset: Path) -> dict:
 
 def train_network(cfg: DemoConfig, dataset: Path, run_dir: Path) -> dict:
     """The CPU preset on the train split; reused when a finished run with the same settings exists."""
-    from hccepose.config import TrainConfig
+    from hccepose.config import TrainConfig, recipe
     from hccepose.train.loop import train
 
-    settings = {"preset": cfg.preset, "levels": cfg.levels, "lr": cfg.lr, "lr_schedule": cfg.lr_schedule,
-                "warmup_steps": cfg.warmup_steps, "code_mask": cfg.code_mask, "batch_size": cfg.batch_size,
-                "augment_p": cfg.augment_p,
-                "minutes": cfg.minutes, "seed": cfg.seed, "device": cfg.device}
+    settings = {**recipe("cpu"), "batch_size": cfg.batch_size, "minutes": cfg.minutes, "seed": cfg.seed,
+                "device": cfg.device}
     made_by = dataset / "demo_dataset.json"  # a rebuilt dataset invalidates the run
     key = {"dataset": str(dataset.resolve()), "dataset_settings": json.loads(made_by.read_text()) if made_by.is_file()
            else None, **settings}
@@ -146,11 +133,10 @@ def train_network(cfg: DemoConfig, dataset: Path, run_dir: Path) -> dict:
         return {"cached": True}
     remove_owned(run_dir, "demo")  # only a run folder the demo made
     mark_owned(run_dir, MADE_BY, what="training run")
-    result = train(TrainConfig(
-        dataset=str(dataset), obj_id=1, split="train_pbr", out=str(run_dir), iterations=1_000_000,
-        workers=cfg.loader_workers, cache_images=True, val_split=None, progress=cfg.progress,
-        checkpoint_interval=500, **settings,
-    ))
+    result = train(TrainConfig.from_dict({
+        **settings, "dataset": str(dataset), "obj_id": 1, "split": "train_pbr", "out": str(run_dir),
+        "iterations": 1_000_000, "workers": cfg.loader_workers, "val_split": None, "progress": cfg.progress,
+    }, source="demo"))
     _mark(marker, key)
     return {"cached": False, "steps": result.steps, "status": result.status, "seconds": round(result.seconds, 1),
             "final_loss": result.final_loss}

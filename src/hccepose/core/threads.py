@@ -1,4 +1,4 @@
-"""CPU threads of the compute libraries (torch, numba, OpenCV), and a governor that keeps a loop fast on a
+"""CPU threads of torch's kernels, and a governor that keeps a loop fast on a
 busy machine.
 
 Why a governor: torch's OpenMP threads wait for each other at every parallel region. On an idle machine two
@@ -48,15 +48,13 @@ def parse_threads(value: str | int | None, name: str = "--threads") -> int | Non
 
 
 def set_threads(n: int) -> int:
-    """Make torch (intra-op), numba and OpenCV use ``n`` threads; returns n."""
-    import cv2
-    import numba
+    """Make torch (intra-op, where the time goes) use ``n`` threads; returns n. OpenCV and numba are left alone:
+    the numba kernels are serial, and both ``cv2.setNumThreads`` and starting numba's OpenMP pool deadlock in a
+    forked process (a DDP rank, a data-loading worker) whose parent already ran their threads."""
     import torch
 
     n = max(1, int(n))
-    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))  # first: starting numba's OpenMP layer
-    torch.set_num_threads(n)  # resets the shared OpenMP thread count, so torch's must come after it
-    cv2.setNumThreads(n)
+    torch.set_num_threads(n)
     return n
 
 

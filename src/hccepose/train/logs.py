@@ -16,7 +16,7 @@ WINDOW_KEYS = ("loss", "mask_loss", "code_loss", "bit_error")
 
 
 class MetricsLogger:
-    """metrics.jsonl (one JSON object per record, ``"kind": "train"|"val"|"decode_levels"``) + TensorBoard
+    """metrics.jsonl (one JSON object per record, ``"kind": "train"|"val"|"decode_levels"|"end"``) + TensorBoard
     scalars under ``RUN_DIR/tb`` (main rank only; without ``enabled`` every call is a no-op)."""
 
     def __init__(self, run_dir: Path, tensorboard: bool, enabled: bool) -> None:
@@ -73,10 +73,16 @@ class LossWindow:
 
 
 class ProgressBar:
-    """A tqdm bar over the run's steps (ETA, loss), or nothing when ``enabled`` is False."""
+    """A tqdm bar over the run's steps (ETA, loss); or, with ``log_seconds`` and no bar, one log line at most every
+    ``log_seconds`` seconds (step, share done, loss, steps/s, ETA) so that a run without a terminal still shows
+    that it is alive; or nothing."""
 
-    def __init__(self, enabled: bool, total: int, initial: int, desc: str) -> None:
+    def __init__(self, enabled: bool, total: int, initial: int, desc: str, log_seconds: float | None = None,
+                 clock=time.monotonic) -> None:
         self.bar = None
+        self.total, self.step, self.desc, self.log_seconds, self.clock = total, initial, desc, log_seconds, clock
+        self._start_step, self._start = initial, clock()
+        self._last_log = self._start
         if enabled:
             from tqdm import tqdm
 
@@ -84,13 +90,29 @@ class ProgressBar:
 
     def update(self, loss: float | None, total: int | None = None) -> None:
         """One step done; ``total``: a new projected step count (time-budgeted runs)."""
-        if self.bar is None:
-            return
-        self.bar.update(1)
+        self.step += 1
         if total is not None:
-            self.bar.total = total
-        if loss is not None:
-            self.bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
+            self.total = total
+        if self.bar is not None:
+            self.bar.update(1)
+            if total is not None:
+                self.bar.total = total
+            if loss is not None:
+                self.bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
+        elif self.log_seconds is not None:
+            now = self.clock()
+            if now - self._last_log >= self.log_seconds or self.step >= self.total:
+                self._last_log = now
+                log.info("%s", self.line(loss, now))
+
+    def line(self, loss: float | None, now: float) -> str:
+        """``desc: step S/T (P %), loss L, R steps/s, ETA E``."""
+        rate = (self.step - self._start_step) / max(now - self._start, 1e-9)
+        eta = (self.total - self.step) / rate if rate > 0 else float("inf")
+        loss_text = "n/a" if loss is None else f"{loss:.4f}"
+        eta_text = f"{eta / 60:.1f} min" if math.isfinite(eta) else "unknown"
+        return (f"{self.desc}: step {self.step}/{self.total} ({100 * self.step / max(self.total, 1):.1f} %), "
+                f"loss {loss_text}, {rate:.2f} steps/s, ETA {eta_text}")
 
     def close(self) -> None:
         if self.bar is not None:

@@ -2,7 +2,7 @@
 
 ``train`` runs on a CPU or a GPU (AMP: float16 on CUDA, bfloat16 on a CPU with AMX or AVX512-BF16,
 :mod:`.precision`) and, started under ``torchrun``, as one process of a DistributedDataParallel job (NCCL on
-GPUs, gloo on CPUs, :mod:`.distributed`). ``cfg.batch_size`` is per process.
+GPUs, gloo on CPUs, :mod:`.distributed`). ``cfg.optim.batch_size`` is per process.
 
 - Data order: :class:`hccepose.data.StepSampler` (step k of rank r takes fixed stream positions), samples
   seeded by ``(seed, epoch, index)``; a resumed run therefore sees exactly the batches an uninterrupted run
@@ -47,6 +47,9 @@ from hccepose.train.validation import evaluate_crops, select_decode_levels
 
 log = logging.getLogger(__name__)
 
+#: without a progress bar (``--no-progress``), a progress line at most this often
+PROGRESS_LOG_SECONDS = 30.0
+
 
 @dataclass
 class TrainResult:
@@ -69,12 +72,11 @@ class TrainResult:
 def train(cfg: TrainConfig, *, resume: bool = False, inject_nan_at: Iterable[int] = ()) -> TrainResult:
     """Train one network as ``cfg`` says (see the module docstring); returns a :class:`TrainResult`.
 
-    ``resume``: continue from ``cfg.out/last.pt`` (a fresh run when it does not exist).
+    ``resume``: continue from ``cfg.run.out/last.pt`` (a fresh run when it does not exist).
     ``inject_nan_at``: steps whose loss is replaced by NaN (for testing the NaN guard).
     """
-    cfg.validate()
     t_start = time.monotonic()
-    ctx = init_distributed(cfg.device)
+    ctx = init_distributed(cfg.run.device)
     try:
         run = setup_run(cfg, ctx, t_start)
         resume_from(run, resume)
@@ -88,8 +90,8 @@ def save_run_checkpoint(run: Run, path: Path, gather: bool = True, decode_levels
     call) stores every rank's RNG state, so that a resumed DDP run continues each rank's stream."""
     rng = gather_rng_states(run.ctx, gather)
     ckpt = Checkpoint(
-        network=run.net_cfg, obj_id=run.cfg.obj_id, info=run.info, weights=run.model.state_dict(),
-        crop_scale=run.cfg.crop_scale, decode_levels=decode_levels, config=run.cfg.to_dict(), step=run.step,
+        network=run.net_cfg, obj_id=run.cfg.data.obj_id, info=run.info, weights=run.model.state_dict(),
+        crop_scale=run.cfg.data.crop_scale, decode_levels=decode_levels, config=run.cfg.to_dict(), step=run.step,
         best_score=run.best_score, best_key=run.best_key, val=run.last_val,
         resume=ResumeState(optimizer=run.optimizer.state_dict(), scaler=run.scaler.state_dict(),
                            loss=run.loss_fn.state_dict(), rng=rng, nan_streak=run.nan_streak,
@@ -101,11 +103,12 @@ def save_run_checkpoint(run: Run, path: Path, gather: bool = True, decode_levels
 
 def _make_loader(run: Run) -> DataLoader:
     cfg, ctx = run.cfg, run.ctx
-    sampler = StepSampler(len(run.train_ds), cfg.batch_size, seed=cfg.seed, rank=ctx.rank, world_size=ctx.world,
-                          start_step=run.step, total_steps=cfg.iterations)
-    return DataLoader(run.train_ds, batch_size=cfg.batch_size, sampler=sampler, num_workers=cfg.workers,
-                      worker_init_fn=worker_init if cfg.workers > 0 else None, pin_memory=run.device.type == "cuda",
-                      persistent_workers=False, prefetch_factor=4 if cfg.workers > 0 else None)
+    batch, workers = cfg.optim.batch_size, cfg.data.workers
+    sampler = StepSampler(len(run.train_ds), batch, seed=cfg.run.seed, rank=ctx.rank, world_size=ctx.world,
+                          start_step=run.step, total_steps=cfg.optim.iterations)
+    return DataLoader(run.train_ds, batch_size=batch, sampler=sampler, num_workers=workers,
+                      worker_init_fn=worker_init if workers > 0 else None, pin_memory=run.device.type == "cuda",
+                      persistent_workers=False, prefetch_factor=4 if workers > 0 else None)
 
 
 def _batch_to(batch: dict, device: torch.device) -> dict:
@@ -113,11 +116,11 @@ def _batch_to(batch: dict, device: torch.device) -> dict:
 
 
 def _set_learning_rate(run: Run) -> None:
-    cfg = run.cfg
-    if cfg.lr_schedule != "constant" or cfg.warmup_steps > 0:
-        factor = lr_factor(cfg, run.step, progress(run.step, run.elapsed(), cfg, run.ctx, run.device))
+    optim = run.cfg.optim
+    if optim.lr_schedule != "constant" or optim.warmup > 0:
+        factor = lr_factor(optim, run.step, progress(run.step, run.elapsed(), optim, run.ctx, run.device))
         for group in run.optimizer.param_groups:
-            group["lr"] = cfg.lr * factor
+            group["lr"] = optim.lr * factor
 
 
 def train_step(run: Run, batch: dict, nan_steps: set[int]) -> dict[str, float]:
@@ -148,8 +151,8 @@ def train_step(run: Run, batch: dict, nan_steps: set[int]) -> dict[str, float]:
         run.nan_streak += 1
         run.skipped += 1
         warnings.warn(f"step {run.step}: non-finite loss ({stats['loss']}), step skipped "
-                      f"({run.nan_streak} in a row, limit {cfg.max_bad_steps})", RuntimeWarning, stacklevel=1)
-        if run.nan_streak >= cfg.max_bad_steps:
+                      f"({run.nan_streak} in a row, limit {cfg.optim.max_bad_steps})", RuntimeWarning, stacklevel=1)
+        if run.nan_streak >= cfg.optim.max_bad_steps:
             run.status = "diverged"
     run.step += 1
     return stats
@@ -161,8 +164,8 @@ def _log_train(run: Run, stats: dict[str, float], logger: MetricsLogger) -> None
     now = time.monotonic()
     w = run.window
     rec = {"kind": "train", "step": run.step, "lr": run.optimizer.param_groups[0]["lr"],
-           "samples_per_s": w.steps * run.cfg.batch_size * run.ctx.world / max(now - w.started, 1e-9),
-           "elapsed_s": now - run.t_start, "skipped": run.skipped}
+           "samples_per_s": w.steps * run.cfg.optim.batch_size * run.ctx.world / max(now - w.started, 1e-9),
+           "elapsed_s": now - run.t_start, "skipped": run.skipped, "threads": run.threads.threads}
     rec.update(w.means())
     if run.net_cfg.scheme != "cce":
         rec.update({k: v for k, v in stats.items() if k.startswith("w/front/x/")})
@@ -176,15 +179,15 @@ def validate(run: Run, logger: MetricsLogger) -> None:
     (score, then 5 % coordinate accuracy, then -loss); every rank waits for it."""
     if run.ctx.main:
         cfg = run.cfg
-        run.last_val = evaluate_crops(run.model, run.val_ds, run.loss_fn, run.device, batch_size=cfg.batch_size,
-                                      pnp=cfg.val_pnp, seed=cfg.seed, amp=run.use_amp)
+        run.last_val = evaluate_crops(run.model, run.val_ds, run.loss_fn, run.device, batch_size=cfg.optim.batch_size,
+                                      pnp=cfg.validation.val_pnp, seed=cfg.run.seed, amp=run.use_amp)
         rec = {"kind": "val", "step": run.step, **run.last_val}
         run.val_history.append(rec)
         logger.write(rec)
         key = [float(run.last_val["score"]), float(run.last_val["coord_5"]), -float(run.last_val.get("loss", 0.0))]
         if run.best_key is None or key > run.best_key:
             run.best_key, run.best_score = key, key[0]
-            levels, _ = select_decode_levels(run.model, run.val_ds, run.device, cfg.batch_size)
+            levels, _ = select_decode_levels(run.model, run.val_ds, run.device, cfg.optim.batch_size)
             save_run_checkpoint(run, run.best_path, gather=False, decode_levels=levels)
     barrier(run.ctx)
 
@@ -193,30 +196,34 @@ def _after_step(run: Run, stats: dict[str, float], logger: MetricsLogger, bar: P
     """Progress bar, train log line, validation and the periodic last.pt after step ``run.step``."""
     cfg, step = run.cfg, run.step
     total = None
-    if cfg.minutes is not None and step % cfg.log_interval == 0:
-        total = projected_total(step, step - start_step, run.elapsed(), cfg)
+    if cfg.optim.minutes is not None and step % cfg.run.log_interval == 0:
+        total = projected_total(step, step - start_step, run.elapsed(), cfg.optim)
     bar.update(run.final_loss, total)
-    if step % cfg.log_interval == 0 or step == cfg.iterations:
+    if step % cfg.run.log_interval == 0 or step == cfg.optim.iterations:
         _log_train(run, stats, logger)
-    if run.val_ds is not None and (step % cfg.val_interval == 0 or step == cfg.iterations):
+    if run.val_ds is not None and (step % cfg.validation.val_interval == 0 or step == cfg.optim.iterations):
         validate(run, logger)
-    if step % cfg.checkpoint_interval == 0 and step < cfg.iterations:
+    if step % cfg.run.checkpoint_interval == 0 and step < cfg.optim.iterations:
         save_run_checkpoint(run, run.last_path)
 
 
 def _steps(run: Run, loader: DataLoader, nan_steps: set[int], logger: MetricsLogger) -> None:
     """The step loop: until ``iterations``, the time budget, or divergence."""
     cfg = run.cfg
-    bar = ProgressBar(run.ctx.main and cfg.progress, cfg.iterations, run.step, f"train obj {cfg.obj_id}")
+    main, bar_on = run.ctx.main, cfg.run.progress
+    bar = ProgressBar(main and bar_on, cfg.optim.iterations, run.step, f"train obj {cfg.data.obj_id}",
+                      log_seconds=PROGRESS_LOG_SECONDS if main and not bar_on else None)
     it: Iterator[dict] = iter(loader)
     start_step = run.step
     try:
-        while run.step < cfg.iterations:
-            if cfg.minutes is not None and not all_true(not over_budget(run.elapsed(), cfg), run.ctx, run.device):
+        while run.step < cfg.optim.iterations:
+            in_budget = not over_budget(run.elapsed(), cfg.optim)
+            if cfg.optim.minutes is not None and not all_true(in_budget, run.ctx, run.device):
                 run.status = "time_budget"
                 break
             _set_learning_rate(run)
             stats = train_step(run, _batch_to(next(it), run.device), nan_steps)
+            run.threads.step_done()
             if run.status == "diverged":
                 break
             _after_step(run, stats, logger, bar, start_step)
@@ -231,15 +238,15 @@ def _choose_decode_levels(run: Run, logger: MetricsLogger) -> int | None:
     if not run.ctx.main:
         return None
     chooser = run.val_ds or CropDataset(run.train_ds.instances, run.mesh, run.info,
-                                        crop_settings(run.cfg, run.net_cfg, False), run.cfg.seed)
-    levels, accuracy = select_decode_levels(run.model, chooser, run.device, run.cfg.batch_size)
+                                        crop_settings(run.cfg, run.net_cfg, False), run.cfg.run.seed)
+    levels, accuracy = select_decode_levels(run.model, chooser, run.device, run.cfg.optim.batch_size)
     logger.write({"kind": "decode_levels", "step": run.step, "decode_levels": levels,
                   "coord_5_by_levels": accuracy})
     return levels
 
 
 def _train(run: Run, nan_steps: set[int]) -> TrainResult:
-    logger = MetricsLogger(run.run_dir, run.cfg.tensorboard, run.ctx.main)
+    logger = MetricsLogger(run.run_dir, run.cfg.run.tensorboard, run.ctx.main)
     if run.ctx.main:
         from hccepose.config import save_config
 
@@ -249,6 +256,8 @@ def _train(run: Run, nan_steps: set[int]) -> TrainResult:
     run.window = LossWindow()
     _steps(run, _make_loader(run), nan_steps, logger)
     save_run_checkpoint(run, run.last_path, decode_levels=_choose_decode_levels(run, logger))
+    logger.write({"kind": "end", "step": run.step, "status": run.status, "seconds": run.elapsed(),
+                  "skipped": run.skipped, "threads": run.threads.summary()})
     logger.close()
     if run.ctx.main:
         log.info("training %s after %d steps (%s)", run.status, run.step, run.last_path)

@@ -10,8 +10,6 @@ from typing import Any
 
 import torch
 
-from hccepose.config import TrainConfig
-
 
 def adam_optimizer(params: Iterable[Any], lr: float, device: torch.device) -> torch.optim.Adam:
     """Adam as training uses it: the fused kernel where PyTorch has one (CPU and CUDA), else the per-tensor loop
@@ -30,9 +28,9 @@ def cpu_has_fast_bf16() -> bool:
         return False
 
 
-def amp_enabled(cfg: TrainConfig, device: torch.device) -> bool:
-    """Mixed precision for this run: ``cfg.amp`` on CUDA (float16), or on a CPU with fast bfloat16."""
-    return cfg.amp and (device.type == "cuda" or (device.type == "cpu" and cpu_has_fast_bf16()))
+def amp_enabled(amp: bool, device: torch.device) -> bool:
+    """Mixed precision for a run that asks for it (``amp``): on CUDA (float16), or on a CPU with fast bfloat16."""
+    return amp and (device.type == "cuda" or (device.type == "cpu" and cpu_has_fast_bf16()))
 
 
 def autocast_context(device: torch.device, amp: bool) -> contextlib.AbstractContextManager:

@@ -15,6 +15,7 @@ from torch import nn
 from hccepose.bop import BopDataset
 from hccepose.config import TrainConfig
 from hccepose.core.model_info import ModelInfo
+from hccepose.core.threads import ThreadGovernor, parse_threads
 from hccepose.data import CropDataset
 from hccepose.mesh import Mesh
 from hccepose.model import HierarchicalLoss, NetworkConfig, build_network
@@ -59,10 +60,11 @@ class Run:
     history: list[dict] = field(default_factory=list)
     val_history: list[dict] = field(default_factory=list)
     window: LossWindow = field(default_factory=LossWindow)
+    threads: ThreadGovernor | None = None  # the CPU thread count (made by setup_run)
 
     @property
     def run_dir(self) -> Path:
-        return Path(self.cfg.out)
+        return Path(self.cfg.run.out)
 
     @property
     def last_path(self) -> Path:
@@ -87,27 +89,41 @@ class Run:
 def setup_run(cfg: TrainConfig, ctx: DistContext, t_start: float) -> Run:
     """Seed, load the object and its crops, build the network (the same initial weights on every rank), the
     loss, Adam and the AMP scaler. The DDP wrapper is made by :func:`resume_from` (after the weights are final)."""
-    device = resolve_device(cfg.device, ctx.local_rank)
+    device = resolve_device(cfg.run.device, ctx.local_rank)
+    threads = thread_governor(cfg.run.threads, device)
     net_cfg = network_config(cfg)
     if ctx.main:
-        Path(cfg.out).mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(cfg.seed + ctx.rank)
-    random.seed(cfg.seed + ctx.rank)
-    dataset = BopDataset(cfg.dataset)
-    mesh, info = load_object(dataset, cfg.obj_id)
+        Path(cfg.run.out).mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.run.seed + ctx.rank)
+    random.seed(cfg.run.seed + ctx.rank)
+    dataset = BopDataset(cfg.data.dataset)
+    mesh, info = load_object(dataset, cfg.data.obj_id)
     train_ds, val_ds = build_datasets(cfg, net_cfg, mesh, info, dataset)
-    torch.manual_seed(cfg.seed)  # the same initial weights on every rank
-    memory_format = torch.channels_last if cfg.channels_last else torch.contiguous_format
+    torch.manual_seed(cfg.run.seed)  # the same initial weights on every rank
+    memory_format = torch.channels_last if cfg.network.channels_last else torch.contiguous_format
     model = build_network(net_cfg).to(device, memory_format=memory_format)
-    loss_fn = HierarchicalLoss(net_cfg.scheme, net_cfg.levels, cfg.gamma, cfg.sigma, cfg.window, cfg.weighting,
-                               code_mask=cfg.code_mask)
+    loss = cfg.loss
+    loss_fn = HierarchicalLoss(net_cfg.scheme, net_cfg.levels, loss.gamma, loss.sigma, loss.window, loss.weighting,
+                               code_mask=loss.code_mask)
     loss_fn.to(device)
-    optimizer = adam_optimizer(model.parameters(), cfg.lr, device)
-    use_amp = amp_enabled(cfg, device)
+    optimizer = adam_optimizer(model.parameters(), cfg.optim.lr, device)
+    use_amp = amp_enabled(cfg.run.amp, device)
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp and device.type == "cuda")  # bfloat16 needs no scaling
     return Run(cfg=cfg, ctx=ctx, device=device, net_cfg=net_cfg, mesh=mesh, info=info, train_ds=train_ds,
                val_ds=val_ds, model=model, loss_fn=loss_fn, optimizer=optimizer, scaler=scaler, use_amp=use_amp,
-               memory_format=memory_format, t_start=t_start)
+               memory_format=memory_format, t_start=t_start, threads=threads)
+
+
+def thread_governor(threads: str, device: torch.device) -> ThreadGovernor:
+    """``--threads``: a fixed count, or (``auto``) on a CPU the governor that keeps the faster of the count torch
+    starts with (all cores, or OMP_NUM_THREADS) and one thread as the machine's load changes
+    (:mod:`hccepose.core.threads`); on a GPU the count torch has. It never raises the count above torch's own,
+    so a process that set one thread (a forked DDP rank, say) keeps it."""
+    fixed = parse_threads(threads, "--threads")
+    start = torch.get_num_threads()
+    if fixed is None and device.type != "cpu":
+        fixed = start
+    return ThreadGovernor(fixed=fixed, cores=start)
 
 
 def resume_from(run: Run, resume: bool) -> None:
@@ -116,9 +132,9 @@ def resume_from(run: Run, resume: bool) -> None:
     DDP (SyncBatchNorm first when asked for, CUDA only)."""
     if resume and run.last_path.is_file():
         ckpt = load_checkpoint(run.last_path)
-        if ckpt.obj_id != run.cfg.obj_id or ckpt.network != run.net_cfg:
+        if ckpt.obj_id != run.cfg.data.obj_id or ckpt.network != run.net_cfg:
             raise ValueError(f"{run.last_path}: written for obj_id {ckpt.obj_id} / network {ckpt.network}, cannot "
-                             f"resume with obj_id {run.cfg.obj_id} / {run.net_cfg}")
+                             f"resume with obj_id {run.cfg.data.obj_id} / {run.net_cfg}")
         if ckpt.resume is None:
             raise ValueError(f"{run.last_path}: holds no optimiser / RNG state to resume from")
         run.model.load_state_dict(ckpt.weights)
@@ -138,9 +154,9 @@ def _wrap(run: Run) -> nn.Module:
     if not run.ctx.enabled:
         return run.model
     model = run.model
-    if run.cfg.sync_bn and run.device.type == "cuda":
+    if run.cfg.run.sync_bn and run.device.type == "cuda":
         model = run.model = nn.SyncBatchNorm.convert_sync_batchnorm(model)
-    elif run.cfg.sync_bn and run.ctx.main:
+    elif run.cfg.run.sync_bn and run.ctx.main:
         log.warning("sync_bn: PyTorch's SyncBatchNorm runs on CUDA only; plain BatchNorm per process on %s",
                     run.device)
     device_ids = [run.device.index] if run.device.type == "cuda" else None

@@ -1,48 +1,67 @@
-"""The learning-rate schedule and the run's progress (steps, or the time budget when that is further on)."""
+"""The learning-rate schedule and the run's progress, on one clock: steps, or the time budget when the run has
+one (whichever is further on), for the warm-up and the decay alike.
+
+The functions read a config's ``optim`` section (:class:`hccepose.config.OptimSettings`: ``iterations``,
+``minutes``, ``lr_schedule``, ``warmup``, ``lr_final_factor``), or any object with those fields.
+"""
 
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 import torch
 
-from hccepose.config import TrainConfig
 from hccepose.train.distributed import DistContext, all_max
 
 
-def lr_factor(cfg: TrainConfig, step: int, progress: float) -> float:
+class Schedule(Protocol):
+    iterations: int
+    minutes: float | None
+    lr_schedule: str
+    warmup: float
+    lr_final_factor: float
+
+
+def lr_factor(optim: Schedule, step: int, progress: float) -> float:
     """The learning-rate multiplier at ``step`` (0-based) with the run ``progress`` in [0, 1] done.
 
-    Linear warm-up over ``warmup_steps``, times 1 (``constant``) or a cosine from 1 down to ``lr_final_factor``
-    (``cosine``). ``progress`` is ``step / iterations`` or, for a time-budgeted run, the larger of that and the
-    fraction of the budget this process has spent, so the decay ends when the run does (a resumed time-budgeted
-    run starts its budget, and so its cosine, anew).
+    A linear warm-up over the first ``warmup`` share of the run, times 1 (``constant``) or a cosine from 1 down
+    to ``lr_final_factor`` (``cosine``). Both run on the same clock: ``progress`` is ``step / iterations`` or,
+    for a time-budgeted run, the larger of that and the fraction of the budget this process has spent, so a
+    slow machine warms up over the same share of its run as a fast one and the decay ends when the run does
+    (a resumed time-budgeted run starts its budget, and so its schedule, anew). Without a budget, step k's
+    warm-up factor is (k + 1) / (warmup * iterations).
     """
-    warm = min(1.0, (step + 1) / cfg.warmup_steps) if cfg.warmup_steps > 0 else 1.0
-    if cfg.lr_schedule == "constant":
+    warm = 1.0
+    if optim.warmup > 0:
+        done = (step + 1) / optim.iterations if optim.minutes is None else max(progress, (step + 1) / optim.iterations)
+        warm = min(1.0, done / optim.warmup)
+    if optim.lr_schedule == "constant":
         return warm
     p = min(max(progress, 0.0), 1.0)
-    return warm * (cfg.lr_final_factor + (1.0 - cfg.lr_final_factor) * 0.5 * (1.0 + math.cos(math.pi * p)))
+    floor = optim.lr_final_factor
+    return warm * (floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * p)))
 
 
-def progress(step: int, elapsed_s: float, cfg: TrainConfig, ctx: DistContext, device: torch.device) -> float:
+def progress(step: int, elapsed_s: float, optim: Schedule, ctx: DistContext, device: torch.device) -> float:
     """Fraction of the run done (steps, or the time budget when that is further on); the same on every rank
     (every rank must step with the same learning rate)."""
-    p = step / cfg.iterations
-    if cfg.minutes is not None:
-        p = all_max(max(p, elapsed_s / (cfg.minutes * 60.0)), ctx, device)
+    p = step / optim.iterations
+    if optim.minutes is not None:
+        p = all_max(max(p, elapsed_s / (optim.minutes * 60.0)), ctx, device)
     return p
 
 
-def projected_total(step: int, steps_done: int, elapsed_s: float, cfg: TrainConfig) -> int:
+def projected_total(step: int, steps_done: int, elapsed_s: float, optim: Schedule) -> int:
     """The step count a time-budgeted run will reach at its current pace (so the progress bar's ETA is the
     budget's end, not that of ``iterations``)."""
-    if steps_done <= 0 or elapsed_s <= 0:
-        return cfg.iterations
-    remaining_s = max(cfg.minutes * 60.0 - elapsed_s, 0.0)
-    return int(min(cfg.iterations, step + remaining_s * steps_done / elapsed_s))
+    if steps_done <= 0 or elapsed_s <= 0 or optim.minutes is None:
+        return optim.iterations
+    remaining_s = max(optim.minutes * 60.0 - elapsed_s, 0.0)
+    return int(min(optim.iterations, step + remaining_s * steps_done / elapsed_s))
 
 
-def over_budget(elapsed_s: float, cfg: TrainConfig) -> bool:
+def over_budget(elapsed_s: float, optim: Schedule) -> bool:
     """Whether a time-budgeted run has used its ``minutes`` (False without a budget)."""
-    return cfg.minutes is not None and elapsed_s > cfg.minutes * 60.0
+    return optim.minutes is not None and elapsed_s > optim.minutes * 60.0

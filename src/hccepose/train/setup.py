@@ -19,27 +19,29 @@ from hccepose.model.network import PRESETS
 
 
 def network_config(cfg: TrainConfig) -> NetworkConfig:
-    """The preset's NetworkConfig with cfg's sizes / levels / scheme / ``network`` overrides applied."""
-    if cfg.preset not in PRESETS:
-        raise ValueError(f"TrainConfig.preset must be one of {sorted(PRESETS)}, got {cfg.preset!r}")
-    changes: dict[str, Any] = {k: getattr(cfg, k) for k in ("input_size", "output_size", "levels", "scheme")
-                               if getattr(cfg, k) is not None}
-    if cfg.input_size is not None and cfg.output_size is None:
-        changes["output_size"] = cfg.input_size // 2
+    """The preset's NetworkConfig with cfg.network's sizes / levels / scheme / pretrained / overrides applied."""
+    if cfg.network.preset not in PRESETS:
+        raise ValueError(f"TrainConfig.preset must be one of {sorted(PRESETS)}, got {cfg.network.preset!r}")
+    net = cfg.network
+    changes: dict[str, Any] = {k: getattr(net, k) for k in ("input_size", "output_size", "levels", "scheme",
+                                                             "pretrained") if getattr(net, k) is not None}
+    if cfg.network.input_size is not None and cfg.network.output_size is None:
+        changes["output_size"] = cfg.network.input_size // 2
     names = {f.name for f in dataclasses.fields(NetworkConfig)}
-    bad = sorted(set(cfg.network) - names)
+    bad = sorted(set(cfg.network.overrides) - names)
     if bad:
         raise ValueError(f"TrainConfig.network: unknown NetworkConfig field(s) {bad}; known: {sorted(names)}")
-    changes.update(cfg.network)
-    return dataclasses.replace(PRESETS[cfg.preset], **changes)
+    changes.update(cfg.network.overrides)
+    return dataclasses.replace(PRESETS[cfg.network.preset], **changes)
 
 
 def crop_settings(cfg: TrainConfig, net: NetworkConfig, train: bool) -> CropSettings:
     """The crops of ``net`` with cfg's data settings: DZI, augmentation and the image cache only for training."""
+    data = cfg.data
     return CropSettings(input_size=net.input_size, output_size=net.output_size, scheme=net.scheme, levels=net.levels,
-                        crop_scale=cfg.crop_scale, dzi=cfg.dzi and train, dzi_shift=cfg.dzi_shift,
-                        dzi_scale=tuple(cfg.dzi_scale), augment=cfg.augment and train, augment_p=cfg.augment_p,
-                        cache_images=cfg.cache_images and train)
+                        crop_scale=data.crop_scale, dzi=data.dzi and train, dzi_shift=data.dzi_shift,
+                        dzi_scale=tuple(data.dzi_scale), augment=data.augment and train, augment_p=data.augment_p,
+                        cache_images=data.cache_images and train)
 
 
 def load_object(dataset: BopDataset, obj_id: int) -> tuple[Mesh, ModelInfo]:
@@ -53,23 +55,24 @@ def load_object(dataset: BopDataset, obj_id: int) -> tuple[Mesh, ModelInfo]:
 def build_datasets(cfg: TrainConfig, net: NetworkConfig, mesh: Mesh, info: ModelInfo,
                    dataset: BopDataset) -> tuple[CropDataset, CropDataset | None]:
     """Training crops (DZI + augmentation) and validation crops (neither; None when no validation set)."""
-    val_scenes = set(cfg.val_scenes)
-    if cfg.scenes is not None and val_scenes & set(cfg.scenes):
-        raise ValueError(f"TrainConfig: validation scenes {sorted(val_scenes & set(cfg.scenes))} are also "
+    data, val = cfg.data, cfg.validation
+    val_scenes = set(val.val_scenes)
+    if data.scenes is not None and val_scenes & set(data.scenes):
+        raise ValueError(f"TrainConfig: validation scenes {sorted(val_scenes & set(data.scenes))} are also "
                          f"training scenes")
-    if cfg.val_split is not None and cfg.val_split == cfg.split and not val_scenes:
-        raise ValueError(f"TrainConfig.val_split {cfg.val_split!r} is the training split: name held-out scenes "
+    if val.val_split is not None and val.val_split == data.split and not val_scenes:
+        raise ValueError(f"TrainConfig.val_split {val.val_split!r} is the training split: name held-out scenes "
                          f"with val_scenes instead (validation must never see training images)")
-    train_inst = collect_instances(dataset, cfg.split, cfg.obj_id, cfg.min_visib_fract, scenes=cfg.scenes,
-                                   exclude_scenes=val_scenes if cfg.val_split in (None, cfg.split) else ())
-    train_ds = CropDataset(train_inst, mesh, info, crop_settings(cfg, net, True), seed=cfg.seed)
+    train_inst = collect_instances(dataset, data.split, data.obj_id, data.min_visib_fract, scenes=data.scenes,
+                                   exclude_scenes=val_scenes if val.val_split in (None, data.split) else ())
+    train_ds = CropDataset(train_inst, mesh, info, crop_settings(cfg, net, True), seed=cfg.run.seed)
     val_ds = None
-    if cfg.val_split is not None or val_scenes:
-        split = cfg.val_split or cfg.split
-        val_inst = collect_instances(dataset, split, cfg.obj_id, cfg.min_visib_fract,
+    if val.val_split is not None or val_scenes:
+        split = val.val_split or data.split
+        val_inst = collect_instances(dataset, split, data.obj_id, data.min_visib_fract,
                                      scenes=sorted(val_scenes) if val_scenes else None)
-        if len(val_inst) > cfg.val_max_instances:  # a fixed, evenly spread subset
-            pick = np.linspace(0, len(val_inst) - 1, cfg.val_max_instances).round().astype(int)
+        if len(val_inst) > val.val_max_instances:  # a fixed, evenly spread subset
+            pick = np.linspace(0, len(val_inst) - 1, val.val_max_instances).round().astype(int)
             val_inst = [val_inst[i] for i in pick]
-        val_ds = CropDataset(val_inst, mesh, info, crop_settings(cfg, net, False), seed=cfg.seed)
+        val_ds = CropDataset(val_inst, mesh, info, crop_settings(cfg, net, False), seed=cfg.run.seed)
     return train_ds, val_ds

@@ -1,0 +1,100 @@
+"""hccepose.config: sections, one validator, flat (older) files and checkpoints, recipes, generated flags."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+import pytest
+
+from hccepose import config
+from hccepose.config import ConfigError, InferenceSettings, TrainConfig, leaves
+
+
+def test_every_leaf_setting_has_a_flag_on_the_train_command():
+    """A setting cannot exist without its flag: every leaf of TrainConfig (except the overrides mapping) is a
+    flag of ``hccepose train``, with the field's help text and choices."""
+    from hccepose.cli.train import add_arguments
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    flags = {opt for action in parser._actions for opt in action.option_strings}
+    for path, f, _ in leaves(TrainConfig):
+        if f.metadata.get("flag", True):
+            assert config.flag_name(path) in flags, path
+    assert {"--weighting", "--code-mask", "--augment-p", "--threads", "--warmup", "--recipe"} <= flags
+    action = next(a for a in parser._actions if "--weighting" in a.option_strings)
+    assert tuple(action.choices) == ("h0", "h1", "h3")
+
+
+def test_leaf_names_are_unique_across_sections():
+    names = [path.split(".")[-1] for path, _, _ in leaves(TrainConfig)]
+    assert len(names) == len(set(names))
+
+
+def test_flat_and_sectioned_mappings_build_the_same_config():
+    flat = {"dataset": "d", "obj_id": 3, "lr": 1e-3, "weighting": "h0", "val_scenes": [1], "network": {"widths": [8]}}
+    sectioned = {"data": {"dataset": "d", "obj_id": 3}, "optim": {"lr": 1e-3}, "loss": {"weighting": "h0"},
+                 "validation": {"val_scenes": [1]}, "network": {"overrides": {"widths": [8]}}}
+    a, b = TrainConfig.from_dict(flat), TrainConfig.from_dict(sectioned)
+    assert a == b and a.optim.lr == 1e-3 and a.network.overrides == {"widths": [8]}
+    assert TrainConfig.from_dict(a.to_dict()) == a
+
+
+def test_an_older_flat_config_with_warmup_steps_keeps_its_warm_up_share():
+    cfg = TrainConfig.from_dict({"iterations": 1000, "warmup_steps": 100, "lr_schedule": "cosine"})
+    assert cfg.optim.warmup == pytest.approx(0.1)
+
+
+@pytest.mark.parametrize("changes, words", [
+    ({"batch_size": 0}, "batch_size must be >= 1"),
+    ({"augment_p": 1.5}, "augment_p must be <= 1"),
+    ({"lr": 0.0}, "lr must be > 0"),
+    ({"weighting": "h2"}, "weighting must be one of"),
+    ({"device": "tpu"}, "device must be auto, cpu"),
+    ({"threads": "0"}, "threads must be"),
+    ({"dzi_scale": [1.3, 0.7]}, "dzi_scale"),
+    ({"bacth_size": 3}, "unknown setting 'bacth_size'"),
+    ({"lr": "fast"}, "expected a number"),
+])
+def test_one_validator_names_the_setting(changes, words):
+    with pytest.raises(ConfigError, match=words):
+        TrainConfig.from_dict(changes)
+
+
+def test_replace_changes_leaves_by_name_and_validates():
+    cfg = TrainConfig().replace(lr=1e-3, out="x")
+    assert (cfg.optim.lr, cfg.run.out) == (1e-3, "x")
+    with pytest.raises(ConfigError):
+        cfg.replace(batch_size=-1)
+
+
+def test_cpu_recipe_is_the_demos_training_and_flags_override_it(tmp_path):
+    from hccepose.cli.train import add_arguments, config_from_args
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    (tmp_path / "c.yaml").write_text("optim:\n  lr: 0.001\n")
+    args = parser.parse_args(["--recipe", "cpu", "--dataset", "d", "--config", str(tmp_path / "c.yaml"),
+                              "--iterations", "10"])
+    cfg = config_from_args(args)
+    assert (cfg.network.preset, cfg.network.levels, cfg.loss.code_mask, cfg.data.augment_p) == ("lite", 4, "gt", 0.5)
+    assert cfg.optim.lr == 0.001 and cfg.optim.iterations == 10  # the file over the recipe, the flag over both
+    assert cfg.optim.batch_size == 32 and cfg.optim.lr_schedule == "cosine"
+
+
+def test_config_files_round_trip_sectioned(tmp_path):
+    cfg = TrainConfig.from_dict({"dataset": "/x", "val_scenes": [2, 3], "minutes": 1.5, "threads": "2"})
+    for name in ("c.yaml", "c.toml", "c.json"):
+        path = config.save_config(cfg, tmp_path / name)
+        assert config.load_config(path) == cfg
+    assert "[optim]" in (tmp_path / "c.toml").read_text()
+
+
+def test_inference_settings_are_validated():
+    assert InferenceSettings().strategy == "bfu"
+    with pytest.raises(ConfigError, match="strategy"):
+        InferenceSettings(strategy="x")
+    with pytest.raises(ConfigError, match="mask_threshold"):
+        InferenceSettings(mask_threshold=1.0)
+    assert {f.name for f in dataclasses.fields(InferenceSettings)} >= {"iterations", "threshold_px", "refine_error"}
