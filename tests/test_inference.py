@@ -118,7 +118,7 @@ def test_inlier_threshold_is_the_papers_2px_unless_output_pixels_are_wider():
     est = Estimator([])
     assert est.inlier_threshold(CropBox(100.0, 100.0, 150.0), 128) == 2.0  # 1.17 px per output pixel
     assert est.inlier_threshold(CropBox(100.0, 100.0, 224.0), 32) == pytest.approx(1.5 * 7.0)
-    assert Estimator([], threshold_px=3.0, threshold_output_px=0.0).inlier_threshold(CropBox(0, 0, 999.0), 8) == 3.0
+    assert Estimator([], threshold_px=3.0, threshold_output_px=1e-3).inlier_threshold(CropBox(0, 0, 999.0), 8) == 3.0
 
 
 def test_crop_mask_round_trip():
@@ -144,3 +144,45 @@ def test_bad_image_is_a_clear_error():
     net, _ = _exact_network(mesh, info, _box(mesh))
     with pytest.raises(ValueError, match="RGB uint8"):
         Estimator([net]).estimate(np.zeros((10, 10, 4), np.uint8), K, [])
+
+
+class BoxesDetector:
+    """A stand-in detector: the same boxes for every image (``.detect``), for objects ``obj_ids``."""
+
+    def __init__(self, boxes: list[BoxDetection], obj_ids: tuple[int, ...]):
+        self.boxes, self.obj_ids, self.name, self.calls = boxes, obj_ids, "detector:stand-in", 0
+
+    def detect(self, image: np.ndarray) -> list[BoxDetection]:
+        self.calls += 1
+        return sorted(self.boxes, key=lambda d: -d.score)
+
+
+def test_settings_object_and_keyword_overrides():
+    from hccepose.config import ConfigError, InferenceSettings
+
+    est = Estimator([], settings=InferenceSettings(strategy="f", iterations=30), seed=4)
+    assert (est.strategy, est.iterations, est.seed, est.settings.refine_error) == ("f", 30, 4, "object")
+    assert Estimator([], strategy="b").settings == InferenceSettings(strategy="b")  # the old keywords
+    for bad, word in (({"iterations": 0}, "iterations"), ({"threshold_px": -1.0}, "threshold_px"),
+                      ({"strategy": "x"}, "strategy"), ({"nosuch": 1}, "nosuch")):
+        with pytest.raises(ConfigError, match=word):
+            Estimator([], **bad)
+
+
+def test_estimate_without_boxes_uses_the_detector():
+    mesh, info = builtin_object("drill")
+    box = tuple(_box(mesh))
+    net, _ = _exact_network(mesh, info, box)
+    image = np.zeros((240, 320, 3), np.uint8)
+    with pytest.raises(ValueError, match="no detector"):
+        Estimator([net]).estimate(image, K)
+    detector = BoxesDetector([BoxDetection(1, box, 0.9, "detector:stand-in"),
+                              BoxDetection(5, box, 0.8, "detector:stand-in")], (1, 5))
+    est = Estimator([net], seed=0, detector=detector)
+    out = est.estimate(image, K)
+    assert len(out) == 1 and out[0].obj_id == 1 and out[0].success  # object 5 has no network: dropped
+    assert out[0].detection.source == "detector:stand-in" and detector.calls == 1
+    assert np.linalg.norm(out[0].t - T_GT) < 1.0
+    assert est.estimate(image, K, []) == [] and detector.calls == 1  # given boxes (none) win over the detector
+    with pytest.raises(ValueError, match=r"objects \[3, 4\].*objects \[1\]"):
+        Estimator([net], detector=BoxesDetector([], (3, 4)))

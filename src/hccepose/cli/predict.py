@@ -1,4 +1,8 @@
-"""``hccepose predict``: poses for a BOP split (or one image) -> BOP results CSV, segmentation JSON, timings."""
+"""``hccepose predict``: poses for a BOP split (or one image) -> BOP results CSV, segmentation JSON, timings.
+
+Boxes: ``--gt-boxes`` (the oracle), ``--detections FILE``, or ``--detector RUN`` (the detector runs here, image by
+image, before the pose networks). The inference settings' flags (``--strategy``, ``--iterations``,
+``--threshold-px``, ...) are generated from :class:`hccepose.config.InferenceSettings`."""
 
 from __future__ import annotations
 
@@ -7,8 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
+from hccepose import config
 from hccepose.bop.results import results_filename
-from hccepose.cli._args import check_device, positive_int
+from hccepose.cli._args import check_device, fraction, positive_int
+from hccepose.config import InferenceSettings
 from hccepose.core.io import check_plain_name
 from hccepose.inference.predict import load_boxes_file, predict_image, predict_split
 
@@ -21,14 +27,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     boxes = parser.add_mutually_exclusive_group()
     boxes.add_argument("--detections", help="BOP/COCO detection JSON with the 2D boxes")
     boxes.add_argument("--gt-boxes", action="store_true", help="use GT boxes (bbox_visib): the oracle")
-    parser.add_argument("--targets", help="test_targets_bop19.json restricting the images")
+    boxes.add_argument("--detector", metavar="RUN", help="run this detector (run folder or detector.pt) on each "
+                                                         "image, then the pose networks")
+    parser.add_argument("--min-score", dest="min_score", type=fraction,
+                        help="drop detector / detection-file boxes scored below this [--detector 0.05, file 0]")
+    parser.add_argument("--top-k", dest="top_k", type=positive_int,
+                        help="at most K boxes per object and image, best first (then the BOP19 inst_count "
+                             "selection of the targets file)")
+    parser.add_argument("--targets", help="test_targets_bop19.json: the images, and per image and object the "
+                                          "inst_count best-scored boxes (BOP19) [the dataset's]")
     parser.add_argument("--image", help="single-image mode: an image file")
     parser.add_argument("--K", help="single-image mode: fx,fy,cx,cy")
     parser.add_argument("--boxes", help="single-image mode: JSON list of {obj_id, bbox, score}")
     parser.add_argument("--method", default="hccepose", help="method name in the CSV file name (no '_')")
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
-    parser.add_argument("--strategy", default="bfu", choices=("f", "b", "bf", "bfu"),
-                        help="PnP strategy (split and --image mode)")
+    config.add_arguments(parser.add_argument_group("inference settings (split and --image mode)"),
+                         InferenceSettings)
     parser.add_argument("--no-coords", action="store_true",
                         help="do not save the coordinate maps (OUT/coords/*.npz, saved by default; what "
                              "`eval --coords` and the report's code maps read), in split and --image mode")
@@ -46,8 +60,14 @@ def parse_K(text: str) -> np.ndarray:
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
+def settings_from_args(args: argparse.Namespace) -> InferenceSettings:
+    """The InferenceSettings of the flags given over the defaults (ConfigError naming a bad value)."""
+    return InferenceSettings(**config.values_from_args(args, InferenceSettings))
+
+
 def check_args(args: argparse.Namespace) -> None:
     """Everything that can be checked before a checkpoint is loaded (ValueError naming the argument)."""
+    settings_from_args(args)
     check_plain_name(args.method, "--method")
     results_filename(args.method, "dataset", "test")  # no '_' in the method
     check_plain_name(args.split, "--split")
@@ -55,6 +75,8 @@ def check_args(args: argparse.Namespace) -> None:
     for path in args.checkpoints:
         if not Path(path).exists():
             raise FileNotFoundError(f"--checkpoints: no such file or folder: {path}")
+    if args.detector is not None and not Path(args.detector).exists():
+        raise FileNotFoundError(f"--detector: no such file or folder: {args.detector}")
     for name in ("detections", "targets", "image", "boxes"):
         value = getattr(args, name)
         if value is not None and not Path(value).is_file():
@@ -65,23 +87,30 @@ def check_args(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     check_args(args)
+    settings = settings_from_args(args)
     if args.image:
         if not (args.K and args.boxes):
             raise ValueError("single-image mode needs --image, --K and --boxes")
+        if args.detector or args.min_score is not None or args.top_k is not None:
+            raise ValueError("--detector, --min-score and --top-k are for split mode (--dataset); --image takes "
+                             "--boxes")
         summary = predict_image(args.image, parse_K(args.K), load_boxes_file(args.boxes), args.checkpoints,
-                                args.out, device=args.device, method=args.method, strategy=args.strategy,
+                                args.out, device=args.device, method=args.method, settings=settings,
                                 save_coords=not args.no_coords)
     else:
         if not args.dataset:
             raise ValueError("give --dataset (split mode) or --image (single-image mode)")
-        if not (args.detections or args.gt_boxes):
-            raise ValueError("give --detections FILE or --gt-boxes")
+        if not (args.detections or args.gt_boxes or args.detector):
+            raise ValueError("give --detections FILE, --detector RUN or --gt-boxes")
         summary = predict_split(args.dataset, args.split, args.checkpoints, args.out, detections=args.detections,
-                                gt_boxes=args.gt_boxes, targets_json=args.targets, method=args.method,
-                                device=args.device, strategy=args.strategy, save_coords=not args.no_coords,
+                                gt_boxes=args.gt_boxes, detector=args.detector, min_score=args.min_score,
+                                top_k=args.top_k, targets_json=args.targets, method=args.method,
+                                device=args.device, settings=settings, save_coords=not args.no_coords,
                                 max_images=args.max_images)
     t = summary.timings
+    stages = ", ".join(f"{k} {v['median_ms']:.1f}" for k, v in t.items()
+                       if isinstance(v, dict) and v.get("median_ms") is not None and k != "image")
     print(f"{summary.n_estimates} estimates on {summary.n_images} images ({summary.n_failed_images} skipped); "
-          f"median per image {t.get('image', {}).get('median_ms')} ms")
+          f"median per image {t.get('image', {}).get('median_ms')} ms ({stages} ms)")
     print(f"results: {summary.results_csv}\nsegmentation: {summary.segmentation_json}")
     return 0

@@ -11,31 +11,66 @@ Per object, all detections of one image go through its network as one batch:
 Score of a pose: the detection score times the PnP confidence (inlier ratio: the share of the scored front and
 back points of the predicted mask that reproject within the RANSAC threshold of the final pose).
 The predicted visible mask is also returned in image coordinates (the output crop warped back, nearest).
+
+Without boxes, ``estimate(image, K)`` asks the estimator's detector (:class:`hccepose.detect.Detector`, or any
+object with ``.obj_ids``, ``.name`` and ``.detect(image)``) and keeps the boxes of the objects that have a network.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import time
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 import torch
 
+from hccepose.config import ConfigError, InferenceSettings
 from hccepose.core.crops import crop_mask_to_image, warp_image
 from hccepose.core.geometry import CropBox, crop_pixel_grid, square_crop
 from hccepose.core.images import normalise_images
 from hccepose.core.model_info import ModelInfo
 from hccepose.detect.boxes import BoxDetection
+from hccepose.detect.predictor import Detector
 from hccepose.model.checkpoint import build_model, load_checkpoint
 from hccepose.model.decode import decode_output
 from hccepose.pnp.solver import solve_pose
 
-__all__ = ["STAGES", "Estimator", "ObjectNetwork", "PoseEstimate", "crop_mask_to_image", "resolve_checkpoint"]
+__all__ = ["STAGES", "BoxDetector", "Estimator", "ObjectNetwork", "PoseEstimate", "crop_mask_to_image",
+           "inference_settings", "resolve_checkpoint"]
+
+log = logging.getLogger(__name__)
 
 STAGES = ("crop", "network", "decode", "pnp")
+
+
+class BoxDetector(Protocol):
+    """What the Estimator needs of a 2D detector (:class:`hccepose.detect.Detector` is one)."""
+
+    name: str
+
+    @property
+    def obj_ids(self) -> Sequence[int]: ...
+
+    def detect(self, image: np.ndarray) -> list[BoxDetection]: ...
+
+
+def inference_settings(settings: InferenceSettings | None = None, **overrides: Any) -> InferenceSettings:
+    """``settings`` (default: the defaults) with ``overrides`` (InferenceSettings field names) applied and checked;
+    an unknown name or a bad value raises ConfigError naming it."""
+    base = settings if settings is not None else InferenceSettings()
+    if not isinstance(base, InferenceSettings):
+        raise ConfigError(f"settings must be an InferenceSettings, got {type(base).__name__}")
+    names = {f.name for f in dataclasses.fields(InferenceSettings)}
+    unknown = sorted(set(overrides) - names)
+    if unknown:
+        raise ConfigError(f"unknown inference setting(s) {unknown}; known: {sorted(names)}")
+    return dataclasses.replace(base, **overrides) if overrides else base  # replace() validates (__post_init__)
 
 
 @dataclass
@@ -78,35 +113,86 @@ class PoseEstimate:
 class Estimator:
     """Pose estimation with one trained network per object id."""
 
-    def __init__(self, networks: Sequence[ObjectNetwork], device: str = "cpu", strategy: str = "bfu",
-                 iterations: int = 150, threshold_px: float = 2.0, threshold_output_px: float = 1.5, seed: int = 0,
-                 refine_error: str = "object", mask_threshold: float = 0.5):
-        """``threshold_px``: the RANSAC inlier threshold in image pixels (the paper's 2 px), raised per crop to
-        ``threshold_output_px`` network output pixels when those are larger (a coarse output, or a large
-        object: a crop of side s at output size n makes each output pixel s / n image pixels wide).
-        ``refine_error``: what the final PnP refinement minimises (``pnp.refine_pose``). ``mask_threshold``: the
-        mask probability from which a pixel is the object's (its correspondences are used)."""
-        if not 0.0 < mask_threshold < 1.0:
-            raise ValueError(f"mask_threshold must be in (0, 1), got {mask_threshold!r}")
+    def __init__(self, networks: Sequence[ObjectNetwork], device: str = "cpu",
+                 settings: InferenceSettings | None = None, detector: BoxDetector | None = None, **overrides: Any):
+        """``settings``: how outputs become poses (:class:`hccepose.config.InferenceSettings`); ``overrides`` are
+        its field names (``strategy="f"``, ``mask_threshold=0.7``, ...) applied over it. ``threshold_px``: the RANSAC
+        inlier threshold in image pixels (the paper's 2 px), raised per crop to ``threshold_output_px`` network
+        output pixels when those are larger (a coarse output, or a large object: a crop of side s at output size n
+        makes each output pixel s / n image pixels wide). ``refine_error``: what the final PnP refinement minimises
+        (``pnp.refine_pose``). ``mask_threshold``: the mask probability from which a pixel is the object's (its
+        correspondences are used). ``detector``: where ``estimate`` takes boxes from when it is given none."""
+        self.settings = inference_settings(settings, **overrides)
         self.networks = {n.obj_id: n for n in networks}
         if len(self.networks) != len(networks):
             raise ValueError("two checkpoints are for the same object id")
         self.device = torch.device(device)
         for net in self.networks.values():
             net.model.to(self.device, memory_format=torch.channels_last).eval()  # NHWC: faster convolutions
-        self.strategy, self.iterations, self.threshold_px, self.seed = strategy, iterations, threshold_px, seed
-        self.threshold_output_px, self.refine_error = threshold_output_px, refine_error
-        self.mask_threshold = float(mask_threshold)
+        self.detector: BoxDetector | None = None
+        if detector is not None:
+            self.set_detector(detector)
+
+    # the settings, read as attributes (the Estimator's keyword arguments before InferenceSettings existed)
+    @property
+    def strategy(self) -> str:
+        return self.settings.strategy
+
+    @property
+    def iterations(self) -> int:
+        return self.settings.iterations
+
+    @property
+    def threshold_px(self) -> float:
+        return self.settings.threshold_px
+
+    @property
+    def threshold_output_px(self) -> float:
+        return self.settings.threshold_output_px
+
+    @property
+    def refine_error(self) -> str:
+        return self.settings.refine_error
+
+    @property
+    def mask_threshold(self) -> float:
+        return self.settings.mask_threshold
+
+    @property
+    def seed(self) -> int:
+        return self.settings.seed
+
+    def set_detector(self, detector: BoxDetector) -> None:
+        """Use ``detector`` for ``estimate`` without boxes. ValueError naming both id lists when it knows none of
+        the networks' objects; its other objects are ignored, networks it cannot box are logged."""
+        det_ids = sorted(int(i) for i in detector.obj_ids)
+        common = set(det_ids) & set(self.networks)
+        name = getattr(detector, "name", "detector")
+        if self.networks and not common:
+            raise ValueError(f"{name} detects objects {det_ids}, the pose checkpoints are for objects {self.obj_ids}: "
+                             f"no object in common (a detector trained on another dataset?)")
+        unboxed = sorted(set(self.networks) - common)
+        if unboxed:
+            log.warning("%s detects objects %s: the pose networks of objects %s get no boxes from it", name, det_ids,
+                        unboxed)
+        self.detector = detector
 
     def inlier_threshold(self, crop: CropBox, output_size: int) -> float:
         """The RANSAC threshold (image pixels) for one crop: see ``__init__``."""
         return max(self.threshold_px, self.threshold_output_px * crop.side / output_size)
 
     @classmethod
-    def from_checkpoints(cls, paths: Sequence[str | Path], device: str = "cpu", **kwargs) -> Estimator:
-        """Load checkpoints (files, or run directories holding best.pt / last.pt)."""
+    def from_checkpoints(cls, paths: Sequence[str | Path], device: str = "cpu",
+                         settings: InferenceSettings | None = None,
+                         detector: str | Path | BoxDetector | None = None, **overrides: Any) -> Estimator:
+        """Load checkpoints (files, or run directories holding best.pt / last.pt); ``detector``: a detector run
+        folder (RUN/detector.pt), its file, or a detector object. The settings are checked, and the detector is
+        loaded and matched with the checkpoints' objects, before any pose checkpoint is read."""
         if device.startswith("cuda") and not torch.cuda.is_available():
             raise RuntimeError(f"device {device!r} requested but CUDA is not available")
+        settings = inference_settings(settings, **overrides)
+        if isinstance(detector, (str, Path)):
+            detector = Detector.from_checkpoint(detector, device=device)
         networks = []
         for path in paths:
             ckpt = load_checkpoint(resolve_checkpoint(path))
@@ -115,19 +201,30 @@ class Estimator:
                 levels=ckpt.levels, input_size=ckpt.input_size, output_size=ckpt.output_size,
                 crop_scale=ckpt.crop_scale, decode_levels=ckpt.decode_levels,
             ))
-        return cls(networks, device=device, **kwargs)
+        return cls(networks, device=device, settings=settings, detector=detector)
 
     @property
     def obj_ids(self) -> list[int]:
         return sorted(self.networks)
 
-    def estimate(self, image_rgb: np.ndarray, K: np.ndarray, detections: Sequence[BoxDetection],
+    def detect(self, image_rgb: np.ndarray) -> list[BoxDetection]:
+        """The detector's boxes of the objects that have a network, best first (ValueError without a detector)."""
+        if self.detector is None:
+            raise ValueError("no detections given and the Estimator has no detector: pass detections=[...], or "
+                             "build it with a detector (Estimator.from_checkpoints(paths, detector=RUN) or "
+                             "Estimator(networks, detector=...))")
+        return [d for d in self.detector.detect(_check_image(image_rgb)) if d.obj_id in self.networks]
+
+    def estimate(self, image_rgb: np.ndarray, K: np.ndarray, detections: Sequence[BoxDetection] | None = None,
                  image_mask: bool = True) -> list[PoseEstimate]:
-        """Poses for the detections whose object has a network (others are ignored), in detection order."""
+        """Poses for the detections whose object has a network (others are ignored), in detection order. With no
+        ``detections``, the estimator's detector gives them (:meth:`detect`)."""
         image_rgb = _check_image(image_rgb)
         K = np.asarray(K, dtype=np.float64)
         if K.shape != (3, 3) or not np.all(np.isfinite(K)):
             raise ValueError(f"K must be a finite 3x3 matrix, got shape {K.shape}")
+        if detections is None:
+            detections = self.detect(image_rgb)
         groups: dict[int, list[int]] = defaultdict(list)
         for i, det in enumerate(detections):
             if det.obj_id in self.networks:

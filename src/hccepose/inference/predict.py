@@ -1,6 +1,12 @@
 """Run the Estimator over a BOP split (or one image) and write what ``hccepose eval`` and the report read:
 the BOP results CSV, a COCO segmentation JSON, per-estimate records, coordinate maps and timings
-(the file formats are listed in docs/INTERFACES.md)."""
+(the file formats are listed in docs/INTERFACES.md).
+
+Boxes per image come from one source: the GT (the oracle), a detection file, or a detector run in the same
+process (detector, then the pose networks, image by image; its time is the ``detect`` stage of timings.json).
+With a targets file (test_targets_bop19.json), detector and file boxes follow the BOP19 protocol before the
+pose stage: per image and object the ``inst_count`` best-scored boxes (:func:`hccepose.detect.select_for_targets`).
+"""
 
 from __future__ import annotations
 
@@ -20,6 +26,7 @@ from hccepose.bop import (
     BopDataset,
     Detection,
     PoseResult,
+    TestTarget,
     load_test_targets,
     mask_to_rle,
     results_filename,
@@ -27,9 +34,13 @@ from hccepose.bop import (
     write_results_csv,
 )
 from hccepose.bop.coordinate_maps import CoordinateMaps, coordinate_maps_name, save_coordinate_maps
+from hccepose.config import InferenceSettings, to_dict
 from hccepose.core.io import atomic_write_json, atomic_write_text, check_plain_name, prepare_output_folder
 from hccepose.detect.boxes import BoxDetection, DetectionFile, DetectionSource, GTBoxes
-from hccepose.inference.estimator import STAGES, Estimator, PoseEstimate
+from hccepose.detect.checkpoint import checkpoint_path
+from hccepose.detect.files import select_for_targets
+from hccepose.detect.predictor import Detector, keep_top_k_per_object
+from hccepose.inference.estimator import STAGES, BoxDetector, Estimator, PoseEstimate
 
 log = logging.getLogger(__name__)
 
@@ -75,8 +86,11 @@ class PredictionWriter:
         self._coords_counter: dict[tuple[int, int, int], int] = defaultdict(int)
 
     def add_image(self, scene_id: int, im_id: int, K: np.ndarray, estimates: Sequence[PoseEstimate],
-                  seconds: float) -> None:
+                  seconds: float, detect_ms: float | None = None) -> None:
+        """One image's estimates; ``seconds``: its whole time (detection included); ``detect_ms``: the detector's."""
         self.stage_ms["image"].append(seconds * 1e3)
+        if detect_ms is not None:
+            self.stage_ms["detect"].append(detect_ms)
         for est in estimates:
             for stage in STAGES:
                 self.stage_ms[stage].append(est.timings_ms.get(stage, float("nan")))
@@ -128,6 +142,36 @@ class PredictionWriter:
                               n_failed_images, timings)
 
 
+class _DetectorBoxes:
+    """A detector as the box source of predict: its boxes of ``obj_ids``, at most ``top_k`` per object."""
+
+    def __init__(self, detector: BoxDetector, obj_ids: Sequence[int], min_score: float = 0.0,
+                 top_k: int | None = None):
+        self.detector, self.obj_ids, self.min_score, self.top_k = detector, set(obj_ids), min_score, top_k
+        self.name = detector.name
+
+    def detections(self, scene_id: int, im_id: int, image: np.ndarray | None = None) -> list[BoxDetection]:
+        dets = [d for d in self.detector.detect(image) if d.obj_id in self.obj_ids and d.score >= self.min_score]
+        return keep_top_k_per_object(dets, self.top_k)
+
+
+def _check_filters(min_score: float | None, top_k: int | None) -> None:
+    if min_score is not None and not 0.0 <= min_score <= 1.0:
+        raise ValueError(f"--min-score must be in [0, 1], got {min_score}")
+    if top_k is not None and (isinstance(top_k, bool) or top_k < 1):
+        raise ValueError(f"--top-k must be >= 1, got {top_k}")
+
+
+def select_bop19(boxes: Sequence[BoxDetection], scene_id: int, im_id: int,
+                 targets: Sequence[TestTarget]) -> list[BoxDetection]:
+    """The BOP19 protocol on one image's boxes: per object the ``inst_count`` best-scored (objects that are not a
+    target of the image are dropped), best first."""
+    as_bop = [Detection(scene_id, im_id, b.obj_id, b.score, b.bbox) for b in boxes]
+    back = {id(d): b for d, b in zip(as_bop, boxes)}
+    kept = [back[id(d)] for d in select_for_targets(as_bop, targets)]
+    return sorted(kept, key=lambda b: -b.score)
+
+
 def predict_split(
     dataset_root: str | Path,
     split: str,
@@ -138,15 +182,28 @@ def predict_split(
     targets_json: str | Path | None = None,
     method: str = "hccepose",
     device: str = "cpu",
-    strategy: str = "bfu",
+    strategy: str | None = None,
     save_coords: bool = True,
     max_images: int | None = None,
     progress: bool = True,
     estimator: Estimator | None = None,
+    detector: str | Path | BoxDetector | None = None,
+    min_score: float | None = None,
+    top_k: int | None = None,
+    settings: InferenceSettings | None = None,
 ) -> PredictSummary:
-    """Estimate poses for every target image of a split; boxes from a detection file or the GT (oracle)."""
-    if (detections is None) == (not gt_boxes):
-        raise ValueError("give exactly one box source: detections=FILE or gt_boxes=True")
+    """Estimate poses for every target image of a split. Boxes: ``detections`` (a file), ``gt_boxes`` (the oracle)
+    or ``detector`` (a detector run folder / checkpoint / object, run here on each image; with none of the three,
+    a given ``estimator``'s own detector). ``min_score`` / ``top_k`` (per object and image) filter detector and file
+    boxes (the detector's default floor is 0.05, a file's 0), then the BOP19 selection of the targets file.
+    ``settings`` / ``strategy``: the Estimator's (when it is built here)."""
+    if estimator is not None and detector is None and detections is None and not gt_boxes:
+        detector = estimator.detector
+    if sum((detections is not None, bool(gt_boxes), detector is not None)) != 1:
+        raise ValueError("give exactly one box source: detections=FILE, gt_boxes=True or detector=RUN")
+    if gt_boxes and (min_score is not None or top_k is not None):
+        raise ValueError("--min-score / --top-k filter detector or detection-file boxes, not the --gt-boxes oracle")
+    _check_filters(min_score, top_k)
     check_plain_name(split, "--split")
     check_plain_name(method, "--method")
     if max_images is not None and (isinstance(max_images, bool) or max_images < 1):
@@ -155,17 +212,33 @@ def predict_split(
     bop_split = dataset.split(split)
     dataset_name = "".join(ch for ch in Path(dataset_root).resolve().name if ch.isalnum()) or "dataset"
     csv_name = results_filename(method, dataset_name, bop_split.split, bop_split.split_type)  # checks --method
-    estimator = estimator or Estimator.from_checkpoints(checkpoints, device=device, strategy=strategy)
+    detector_meta: dict = {}
+    if isinstance(detector, (str, Path)):
+        detector_meta = {"detector_checkpoint": str(checkpoint_path(detector))}
+        detector = Detector.from_checkpoint(detector, device=device, min_score=0.05 if min_score is None else
+                                            min_score, top_k=top_k)
+    if estimator is None:
+        overrides = {} if strategy is None else {"strategy": strategy}
+        estimator = Estimator.from_checkpoints(checkpoints, device=device, settings=settings, detector=detector,
+                                               **overrides)
+    elif detector is not None and detector is not estimator.detector:
+        estimator.set_detector(detector)  # the same object-overlap check
     obj_ids = estimator.obj_ids
-    source: DetectionSource = (GTBoxes(bop_split, obj_ids) if gt_boxes else DetectionFile(detections, obj_ids))
-    images = _target_images(dataset, split, targets_json, obj_ids)
+    source: DetectionSource
+    if gt_boxes:
+        source = GTBoxes(bop_split, obj_ids)
+    elif detections is not None:
+        source = DetectionFile(detections, obj_ids, min_score=min_score or 0.0, top_k_per_object=top_k)
+    else:
+        source = _DetectorBoxes(detector, obj_ids, min_score=min_score or 0.0, top_k=top_k)
+    images, targets = _target_images(dataset, split, targets_json, obj_ids)
     if not images:
         log.warning("no image of split %s has a target of the checkpoints' objects %s: 0 images to process",
                     split, obj_ids)
     if max_images is not None:
         images = images[:max_images]
     writer = PredictionWriter(Path(out_dir), save_coords=save_coords, csv_name=csv_name)
-    failed = 0
+    failed = empty = 0
     for scene_id, im_id in tqdm(images, desc="predict", unit="img", disable=not progress):
         scene = bop_split.scene(scene_id)
         start = time.perf_counter()
@@ -176,43 +249,63 @@ def predict_split(
             log.warning("skipping scene %d image %d: %s", scene_id, im_id, exc)
             failed += 1
             continue
-        estimates = estimator.estimate(image, K, source.detections(scene_id, im_id, image))
-        writer.add_image(scene_id, im_id, K, estimates, time.perf_counter() - start)
+        t_det = time.perf_counter()
+        boxes = source.detections(scene_id, im_id, image)
+        detect_ms = (time.perf_counter() - t_det) * 1e3 if isinstance(source, _DetectorBoxes) else None
+        if targets is not None and not gt_boxes:
+            boxes = select_bop19(boxes, scene_id, im_id, targets.get((scene_id, im_id), []))
+        if not boxes:
+            empty += 1
+            log.info("scene %d image %d: no detections of objects %s (%s): no estimates", scene_id, im_id, obj_ids,
+                     source.name)
+        estimates = estimator.estimate(image, K, boxes) if boxes else []
+        writer.add_image(scene_id, im_id, K, estimates, time.perf_counter() - start, detect_ms)
+    if empty:
+        log.warning("%d of %d images had no detections (%s): no estimates for them", empty, len(images) - failed,
+                    source.name)
     if hasattr(source, "report_unmatched"):
         source.report_unmatched()
     meta = {"method": method, "dataset": str(dataset_root), "split": split, "checkpoints": [str(c) for c in
-            checkpoints], "detections": source.name, "device": device, "strategy": strategy, "obj_ids": obj_ids,
-            "scheme": {o: n.scheme for o, n in estimator.networks.items()},
+            checkpoints], "detections": source.name, **detector_meta, "min_score": min_score, "top_k": top_k,
+            "bop19_selection": targets is not None and not gt_boxes, "images_without_detections": empty,
+            "device": device, "strategy": estimator.strategy, "settings": to_dict(estimator.settings),
+            "obj_ids": obj_ids, "scheme": {o: n.scheme for o, n in estimator.networks.items()},
             "levels": {o: n.levels for o, n in estimator.networks.items()}, "torch_threads": torch.get_num_threads()}
     return writer.finish(csv_name, meta, failed)
 
 
-def _target_images(dataset: BopDataset, split: str, targets_json, obj_ids) -> list[tuple[int, int]]:
-    """(scene_id, im_id) to process: from a targets file (or the dataset's, when it covers this split), else
-    every image of the split."""
+def _target_images(dataset: BopDataset, split: str, targets_json: str | Path | None, obj_ids: Sequence[int]
+                   ) -> tuple[list[tuple[int, int]], dict[tuple[int, int], list[TestTarget]] | None]:
+    """(scene_id, im_id) to process and the targets per image: from a targets file (or the dataset's, when it
+    covers this split), else every image of the split and no targets (None)."""
     bop_split = dataset.split(split)
     scene_ids = set(bop_split.scene_ids)
     path = Path(targets_json) if targets_json else dataset.root / "test_targets_bop19.json"
     if path.is_file():
-        wanted = {(t.scene_id, t.im_id) for t in load_test_targets(path) if t.obj_id in obj_ids
-                  and t.scene_id in scene_ids}
-        if wanted or targets_json:
-            return sorted(wanted)
-    return [(s, i) for s in bop_split.scene_ids for i in bop_split.scene(s).image_ids]
+        by_image: dict[tuple[int, int], list[TestTarget]] = defaultdict(list)
+        for t in load_test_targets(path):
+            if t.obj_id in obj_ids and t.scene_id in scene_ids:
+                by_image[(t.scene_id, t.im_id)].append(t)
+        if by_image or targets_json:
+            return sorted(by_image), dict(by_image)
+    return [(s, i) for s in bop_split.scene_ids for i in bop_split.scene(s).image_ids], None
 
 
 def predict_image(image_path: str | Path, K: np.ndarray, boxes: Sequence[BoxDetection],
                   checkpoints: Sequence[str | Path], out_dir: str | Path, device: str = "cpu",
-                  method: str = "hccepose", strategy: str = "bfu", save_coords: bool = True,
-                  estimator: Estimator | None = None) -> PredictSummary:
-    """One image file with given boxes; writes the same files (scene_id = im_id = 0), with the PnP
-    ``strategy`` and the coordinate maps (coords/) unless ``save_coords`` is False, as in :func:`predict_split`."""
+                  method: str = "hccepose", strategy: str | None = None, save_coords: bool = True,
+                  estimator: Estimator | None = None, settings: InferenceSettings | None = None) -> PredictSummary:
+    """One image file with given boxes; writes the same files (scene_id = im_id = 0), with the inference
+    ``settings`` (``strategy`` over them) and the coordinate maps (coords/) unless ``save_coords`` is False, as in
+    :func:`predict_split`."""
     from hccepose.bop import read_rgb
 
     check_plain_name(method, "--method")
     csv_name = results_filename(method, "image", "test")
     image = read_rgb(image_path)
-    estimator = estimator or Estimator.from_checkpoints(checkpoints, device=device, strategy=strategy)
+    if estimator is None:
+        overrides = {} if strategy is None else {"strategy": strategy}
+        estimator = Estimator.from_checkpoints(checkpoints, device=device, settings=settings, **overrides)
     unknown = sorted({b.obj_id for b in boxes} - set(estimator.obj_ids))
     if unknown:
         log.warning("%d of %d boxes are of objects %s that no checkpoint covers (checkpoints: %s); they are "
@@ -223,6 +316,7 @@ def predict_image(image_path: str | Path, K: np.ndarray, boxes: Sequence[BoxDete
     writer.add_image(0, 0, K, estimates, time.perf_counter() - start)
     meta = {"method": method, "image": str(image_path), "checkpoints": [str(c) for c in checkpoints],
             "detections": "given boxes", "device": device, "strategy": estimator.strategy,
+            "settings": to_dict(estimator.settings),
             "obj_ids": estimator.obj_ids, "scheme": {o: n.scheme for o, n in estimator.networks.items()},
             "levels": {o: n.levels for o, n in estimator.networks.items()}}
     return writer.finish(csv_name, meta)
