@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import logging
+from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from hccepose.bop import BopDataset, load_detections, read_results_csv
@@ -99,3 +101,113 @@ def test_help_texts_name_real_options(capsys):
     assert main(["report", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
     assert "--out folder of `hccepose predict`" in text and "not a training run directory" in text
+
+
+# ------------------------------------------------------------------------------------- predict --detector
+
+CKPT = Path(__file__).parent / "data" / "checkpoint_v1_lite.pt"  # obj 1, lite, 32 -> 16 px
+
+
+def _detector_run(folder, obj_ids):
+    """An untrained detector checkpoint (RUN/detector.pt) for ``obj_ids``: random boxes, enough for the plumbing."""
+    from hccepose.detect.checkpoint import save_detector_checkpoint
+    from hccepose.detect.network import build_detector, preset_config
+
+    torch.manual_seed(0)
+    cfg = preset_config("cpu", obj_ids)
+    folder.mkdir(parents=True)
+    save_detector_checkpoint(folder / "detector.pt", build_detector(cfg), cfg, step=0)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def det_data(tmp_path_factory):
+    from tiny import tiny_dataset
+
+    root = tmp_path_factory.mktemp("predict_det")
+    ds = tiny_dataset(root / "ds", {"test": 1}, images_per_scene=2, width=96, height=72, distractors=0)
+    return ds, _detector_run(root / "det1", [1]), _detector_run(root / "det7", [7])
+
+
+def _records(folder):
+    return [json.loads(line) for line in (folder / "estimates.jsonl").read_text().splitlines()]
+
+
+def test_predict_with_detector_end_to_end(det_data, tmp_path, capsys):
+    """detector, then the pose network, in one run: results eval reads, a detect stage, the detector as the source,
+    and the BOP19 selection (one target instance per image: one estimate per image)."""
+    from hccepose.cli import main
+
+    ds, det1, _ = det_data
+    out = tmp_path / "pred"
+    assert main(["predict", "--dataset", str(ds), "--split", "test", "--checkpoints", str(CKPT), "--detector",
+                 str(det1), "--min-score", "0", "--out", str(out), "--iterations", "20"]) == 0
+    timings = json.loads((out / "timings.json").read_text())
+    assert np.isfinite(timings["detect"]["median_ms"]) and timings["n_images"] == 2
+    run = json.loads((out / "run.json").read_text())
+    assert run["detections"].startswith("detector:") and run["detections"] != "gt-oracle"
+    assert run["detector_checkpoint"] == str(det1 / "detector.pt") and run["bop19_selection"] is True
+    assert run["settings"]["iterations"] == 20
+    records = _records(out)
+    assert len(records) == 2 and {r["im_id"] for r in records} == {0, 1}
+    assert all(r["source"].startswith("detector:") and r["obj_id"] == 1 for r in records)
+    capsys.readouterr()
+    scores = tmp_path / "scores.json"
+    assert main(["eval", "--dataset", str(ds), "--split", "test", "--no-vsd", "--results",
+                 str(out / "hccepose_ds-test.csv"), "--out", str(scores)]) == 0
+    assert "bop19" in json.loads(scores.read_text())
+
+
+def test_top_k_and_inst_count(det_data, tmp_path):
+    """With inst_count 3 every image keeps three boxes of object 1; --top-k 1 keeps one."""
+    from hccepose.cli import main
+
+    ds, det1, _ = det_data
+    targets = tmp_path / "targets.json"
+    targets.write_text(json.dumps([{"scene_id": 0, "im_id": i, "obj_id": 1, "inst_count": 3} for i in (0, 1)]))
+    common = ["predict", "--dataset", str(ds), "--checkpoints", str(CKPT), "--detector", str(det1),
+              "--min-score", "0", "--targets", str(targets), "--iterations", "5", "--no-coords"]
+    assert main(common + ["--out", str(tmp_path / "a")]) == 0
+    counts = [sum(r["im_id"] == i for r in _records(tmp_path / "a")) for i in (0, 1)]
+    assert counts == [3, 3]
+    scores = [r["det_score"] for r in _records(tmp_path / "a") if r["im_id"] == 0]
+    assert main(common + ["--out", str(tmp_path / "b"), "--top-k", "1"]) == 0
+    kept = _records(tmp_path / "b")
+    assert [sum(r["im_id"] == i for r in kept) for i in (0, 1)] == [1, 1]
+    assert next(r["det_score"] for r in kept if r["im_id"] == 0) == pytest.approx(max(scores))
+
+
+def test_detector_for_other_objects_is_an_error_before_any_image(det_data, tmp_path, capsys, monkeypatch):
+    from hccepose.bop.dataset import BopScene
+    from hccepose.cli import main
+
+    ds, _, det7 = det_data
+    monkeypatch.setattr(BopScene, "read_rgb", lambda *a, **k: pytest.fail("an image was read"))
+    out = tmp_path / "pred"
+    assert main(["predict", "--dataset", str(ds), "--checkpoints", str(CKPT), "--detector", str(det7),
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "objects [7]" in err and "objects [1]" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_estimator_detector_and_images_without_detections(det_data, tmp_path, caplog):
+    """predict_split with an Estimator that holds a detector (no other source): an image without boxes is a
+    logged note and no estimate, not an error."""
+    ds, _, _ = det_data
+
+    class NoBoxes:
+        name, obj_ids = "detector:none", (1,)
+
+        def detect(self, image):
+            return []
+
+    info = BopDataset(ds).models_info[1]
+    c = codec.code_channels("hcce", 8)
+    est = Estimator([ObjectNetwork(1, ConstantCodes(1 + 2 * c, 16), info, "hcce", 8, 32, 16)], detector=NoBoxes())
+    with caplog.at_level(logging.INFO):
+        summary = predict_split(ds, "test", [], tmp_path / "pred", estimator=est, progress=False)
+    assert summary.n_images == 2 and summary.n_estimates == 0 and summary.n_failed_images == 0
+    assert "no detections" in caplog.text
+    assert "detect" in summary.timings
+    assert json.loads((tmp_path / "pred" / "run.json").read_text())["images_without_detections"] == 2
