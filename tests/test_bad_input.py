@@ -261,6 +261,20 @@ CASES = [
          "{case}/none.json --out {out}", words=("--detections",)),
     Case("predict bad K", "predict --checkpoints {base}/junk.bin --image {base}/box.ply --K 1,2,3 --boxes "
          "{base}/garbage.json --out {out}", words=("--K",)),
+    Case("predict iterations zero", PRED + " --iterations 0", words=("iterations", ">= 1")),
+    Case("predict threshold-px zero", PRED + " --threshold-px 0", words=("threshold_px", "> 0")),
+    Case("predict mask-threshold one", PRED + " --mask-threshold 1", words=("mask_threshold",)),
+    Case("predict strategy unknown", PRED + " --strategy x", words=("--strategy", "invalid choice")),
+    Case("predict detector and gt-boxes", PRED + " --detector {base}/junk.bin", words=("not allowed with",)),
+    Case("predict detector missing", "predict --checkpoints {base}/junk.bin --dataset {base}/ds --detector "
+         "{case}/none --out {out}", words=("--detector", "no such")),
+    Case("predict detector junk", "predict --checkpoints {base}/junk.bin --dataset {base}/ds --detector "
+         "{base}/junk.bin --out {out}", words=("detector checkpoint", "junk.bin")),
+    Case("predict top-k zero", PRED.replace("--gt-boxes", "--detector {base}/junk.bin") + " --top-k 0",
+         words=("--top-k",)),
+    Case("predict min-score 2", PRED.replace("--gt-boxes", "--detector {base}/junk.bin") + " --min-score 2",
+         words=("--min-score",)),
+    Case("predict min-score with the oracle", PRED + " --min-score 0.5", words=("--gt-boxes",)),
     # ---- eval
     Case("eval coords missing", EVAL + " --coords {case}/nonexistent", words=("--coords", "no such folder")),
     Case("eval results missing", EVAL.replace("{base}/m_ds-test.csv", "{case}/none.csv"), words=("not found",)),
