@@ -57,7 +57,8 @@ def readme_commands() -> list[list[str]]:
 
 def shrink(argv: list[str]) -> list[str]:
     out = list(argv)
-    sub = next((a for a in out if a in EXTRA), None)
+    after = out.index("hccepose.cli") + 1 if "hccepose.cli" in out else 1  # the subcommand's position
+    sub = out[after] if after < len(out) and out[after] in EXTRA else None
     overrides = {**TINY, **(MULTI_NODE if "--nnodes" in out else {})}
     for i, arg in enumerate(out[:-1]):
         if arg in overrides:
