@@ -44,10 +44,10 @@ def make_dataset(out: Path) -> Path:
     mesh.export(out / "torus.ply")
     hccepose = [sys.executable, "-m", "hccepose.cli"]
     subprocess.run([*hccepose, "models", "--meshes", str(out / "torus.ply"), "--out", str(root / "models")],
-                   check=True)
+                   check=True, stdout=sys.stderr)
     subprocess.run([*hccepose, "synth", "--models", str(root / "models"), "--out", str(root), "--split", "train_pbr",
                     "--scenes", "8", "--images-per-scene", "10", "--seed", "1", "--placement", "resting",
-                    "--no-progress"], check=True)
+                    "--no-progress"], check=True, stdout=sys.stderr)
     return root
 
 

@@ -16,8 +16,8 @@ SRC = Path(hccepose.__file__).parent
 FORBIDDEN = {
     "data": ("hccepose.config", "hccepose.model", "hccepose.train", "hccepose.inference"),
     "model": ("hccepose.config", "hccepose.bop", "hccepose.data", "hccepose.train", "hccepose.inference"),
-    "inference/estimator.py": ("hccepose.train", "hccepose.data", "hccepose.config"),
-    "inference/__init__.py": ("hccepose.train", "hccepose.data", "hccepose.config"),
+    "inference/estimator.py": ("hccepose.train", "hccepose.data", "hccepose.evaluate"),
+    "inference/__init__.py": ("hccepose.train", "hccepose.data", "hccepose.evaluate"),
     "core": ("hccepose.bop", "hccepose.model", "hccepose.data", "hccepose.train", "hccepose.inference",
              "hccepose.render", "hccepose.config"),
 }

@@ -98,3 +98,42 @@ def test_inference_settings_are_validated():
     with pytest.raises(ConfigError, match="mask_threshold"):
         InferenceSettings(mask_threshold=1.0)
     assert {f.name for f in dataclasses.fields(InferenceSettings)} >= {"iterations", "threshold_px", "refine_error"}
+
+
+def test_every_synth_setting_has_a_flag():
+    """hccepose synth: hand-written flags for the common settings, generated ones for every other field."""
+    from hccepose.cli.synth import HAND_WRITTEN, add_arguments
+    from hccepose.synth.generate import SynthConfig
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    dests = {action.dest for action in parser._actions}
+    renamed = {"models_dir": "models", "targets_per_scene": "targets", "progress": "no_progress"}
+    for path, f, _ in leaves(SynthConfig):
+        if f.metadata.get("flag", True):
+            assert renamed.get(path, path) in dests, path
+    assert set(HAND_WRITTEN) <= {p for p, _, _ in leaves(SynthConfig)}
+    args = parser.parse_args(["--objects", "drill", "--out", "x", "--jpg-quality", "80", "--K", "500", "500", "80",
+                              "60"])
+    assert (args.jpg_quality, args.K) == (80, [500.0, 500.0, 80.0, 60.0])
+
+
+def test_synth_config_ranges_come_from_its_fields():
+    from hccepose.synth.generate import SynthConfig
+
+    with pytest.raises(ValueError, match="SynthConfig.jpg_quality must be <= 100"):
+        SynthConfig(out="x", objects=("drill",), jpg_quality=101).check()
+    with pytest.raises(ValueError, match="SynthConfig.width must be <= 8192"):
+        SynthConfig(out="x", objects=("drill",), width=9000).check()
+
+
+def test_a_generated_synth_flag_reaches_the_files(tmp_path):
+    import json
+
+    from hccepose.cli import main
+
+    assert main(["synth", "--objects", "drill", "--out", str(tmp_path / "ds"), "--split", "test", "--scenes", "1",
+                 "--images-per-scene", "1", "--width", "96", "--height", "72", "--distractors", "0", "--no-progress",
+                 "--depth-scale", "1.0"]) == 0
+    camera = json.loads(next((tmp_path / "ds" / "test").glob("*/scene_camera.json")).read_text())
+    assert {entry["depth_scale"] for entry in camera.values()} == {1.0}

@@ -44,6 +44,7 @@ class DemoConfig:
     loader_workers: int = 0  # data loading in the training process: on 2 cores a loader process beside the
     # network's two threads slows both (1-minute runs: 436 steps with 1 worker, 516 with none)
     seed: int = 0
+    threads: str = "auto"  # CPU threads of training and predict (core.threads: auto or a count)
     device: str = "cpu"
     fresh: bool = False
     progress: bool = True
@@ -53,9 +54,11 @@ class DemoConfig:
         """Every setting, before anything is written (ValueError naming the flag)."""
         import math
 
+        from hccepose.core.threads import parse_threads
         from hccepose.synth.generate import MAX_IMAGE_SIDE
         from hccepose.synth.objects import BUILTIN_OBJECTS
 
+        parse_threads(self.threads)  # ValueError naming --threads
         if not (isinstance(self.minutes, (int, float)) and math.isfinite(self.minutes) and self.minutes > 0):
             raise ValueError(f"--minutes must be a number > 0, got {self.minutes!r}")
         for name in ("train_scenes", "test_scenes", "images_per_scene", "test_images_per_scene", "batch_size"):
@@ -124,7 +127,7 @@ def train_network(cfg: DemoConfig, dataset: Path, run_dir: Path) -> dict:
     from hccepose.train.loop import train
 
     settings = {**recipe("cpu"), "batch_size": cfg.batch_size, "minutes": cfg.minutes, "seed": cfg.seed,
-                "device": cfg.device}
+                "device": cfg.device, "threads": cfg.threads}
     made_by = dataset / "demo_dataset.json"  # a rebuilt dataset invalidates the run
     key = {"dataset": str(dataset.resolve()), "dataset_settings": json.loads(made_by.read_text()) if made_by.is_file()
            else None, **settings}
@@ -169,7 +172,7 @@ def run_demo(cfg: DemoConfig) -> dict:
     t0 = time.perf_counter()
     print(f"[3/4] predicting on the held-out test split with GT boxes -> {pred_dir}")
     pred = predict_split(dataset, "test", [run_dir / "last.pt"], pred_dir, gt_boxes=True, device=cfg.device,
-                         progress=cfg.progress)
+                         progress=cfg.progress, threads=cfg.threads)
     times["predict_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     print("[4/4] evaluating and writing the report")

@@ -17,6 +17,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="remove OUT first (only a folder an earlier demo made) and rebuild everything")
     parser.add_argument("--device", default=d.device, help="cpu or cuda")
     parser.add_argument("--seed", type=int, default=d.seed)
+    parser.add_argument("--threads", default=d.threads,
+                        help="CPU threads of training and predict: auto (the faster of torch's count and one, "
+                             "measured while running) or a fixed count (repeatable to the bit) [auto]")
     parser.add_argument("--workers", type=int, default=d.workers, help="processes for synthesis")
     parser.add_argument("--loader-workers", type=int, default=d.loader_workers,
                         help="data-loading processes while training (0: in the training process)")
@@ -33,6 +36,6 @@ def run(args: argparse.Namespace) -> int:
                      train_scenes=args.train_scenes, test_scenes=args.test_scenes,
                      images_per_scene=args.images_per_scene,
                      test_images_per_scene=args.test_images_per_scene, width=args.width, height=args.height,
-                     batch_size=args.batch_size)
+                     batch_size=args.batch_size, threads=args.threads)
     run_demo(cfg)
     return 0

@@ -16,6 +16,7 @@ from hccepose.bop.results import results_filename
 from hccepose.cli._args import check_device, fraction, positive_int
 from hccepose.config import InferenceSettings
 from hccepose.core.io import check_plain_name
+from hccepose.core.threads import parse_threads
 from hccepose.inference.predict import load_boxes_file, predict_image, predict_split
 
 
@@ -48,6 +49,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "`eval --coords` and the report's code maps read), in split and --image mode")
     parser.add_argument("--max-images", type=positive_int, help="process at most this many images (>= 1; "
                                                                  "default all)")
+    parser.add_argument("--threads", default="auto", type=_threads,
+                        help="CPU threads: auto (the faster of torch's count and one, measured from image to "
+                             "image) or a fixed count [auto]")
+
+
+def _threads(text: str) -> str:
+    try:
+        parse_threads(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
 
 
 def parse_K(text: str) -> np.ndarray:
@@ -106,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
                                 gt_boxes=args.gt_boxes, detector=args.detector, min_score=args.min_score,
                                 top_k=args.top_k, targets_json=args.targets, method=args.method,
                                 device=args.device, settings=settings, save_coords=not args.no_coords,
-                                max_images=args.max_images)
+                                max_images=args.max_images, threads=args.threads)
     t = summary.timings
     stages = ", ".join(f"{k} {v['median_ms']:.1f}" for k, v in t.items()
                        if isinstance(v, dict) and v.get("median_ms") is not None and k != "image")

@@ -13,7 +13,17 @@ and the key. This module does not import torch.
 
 from hccepose.config.files import dump_config, load_config, read_mapping, save_config
 from hccepose.config.flags import add_arguments, flag_name, values_from_args
-from hccepose.config.schema import ConfigError, from_dict, leaves, merge, nest, setting, to_dict, validate
+from hccepose.config.schema import (
+    ConfigError,
+    check_fields,
+    from_dict,
+    leaves,
+    merge,
+    nest,
+    setting,
+    to_dict,
+    validate,
+)
 from hccepose.config.settings import (
     CODE_MASKS,
     LR_SCHEDULES,
@@ -37,7 +47,8 @@ from hccepose.config.settings import (
 __all__ = [
     "CODE_MASKS", "LR_SCHEDULES", "PRESETS", "RECIPES", "REFINE_ERRORS", "SCHEMES", "STRATEGIES", "WEIGHTINGS",
     "ConfigError", "DataSettings", "InferenceSettings", "LossSettings", "NetworkSettings", "OptimSettings",
-    "RunSettings", "TrainConfig", "ValidationSettings", "add_arguments", "dump_config", "flag_name", "from_dict",
-    "leaves", "load_config", "merge", "nest", "read_mapping", "recipe", "save_config", "setting", "to_dict",
+    "RunSettings", "TrainConfig", "ValidationSettings", "add_arguments", "check_fields", "dump_config", "flag_name",
+    "from_dict", "leaves", "load_config", "merge", "nest", "read_mapping", "recipe", "save_config", "setting",
+    "to_dict",
     "validate", "values_from_args",
 ]

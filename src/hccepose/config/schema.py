@@ -38,7 +38,7 @@ def leaves(cls: type, prefix: str = "") -> list[tuple[str, dataclasses.Field, An
     hints = typing.get_type_hints(cls)
     out = []
     for f in dataclasses.fields(cls):
-        if _is_section(hints[f.name]):
+        if _is_section(hints[f.name]) and f.metadata.get("flag", True):  # flag=False: one opaque setting
             out += leaves(hints[f.name], f"{prefix}{f.name}.")
         else:
             out.append((prefix + f.name, f, hints[f.name]))
@@ -62,15 +62,20 @@ def _check_value(path: str, meta: dict, value: Any) -> None:
             raise ConfigError(f"{path} must be > {meta['above']}, got {value!r}")
 
 
-def validate(cfg: Any, prefix: str = "") -> None:
-    """Check every leaf of ``cfg`` against its field's constraints, then each class's ``check()``; raises
-    ConfigError naming the setting."""
+def check_fields(cfg: Any, prefix: str = "") -> None:
+    """Check every leaf of ``cfg`` (sections included) against its field's constraints; ConfigError naming the
+    setting."""
     for f in dataclasses.fields(cfg):
         value = getattr(cfg, f.name)
         if dataclasses.is_dataclass(value):
-            validate(value, f"{prefix}{f.name}.")
+            check_fields(value, f"{prefix}{f.name}.")
         else:
             _check_value(prefix + f.name, dict(f.metadata), value)
+
+
+def validate(cfg: Any, prefix: str = "") -> None:
+    """:func:`check_fields`, then the class's own cross-field rules (its ``check()``, when it has one)."""
+    check_fields(cfg, prefix)
     if hasattr(cfg, "check"):
         cfg.check()
 

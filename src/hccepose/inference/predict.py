@@ -36,6 +36,7 @@ from hccepose.bop import (
 from hccepose.bop.coordinate_maps import CoordinateMaps, coordinate_maps_name, save_coordinate_maps
 from hccepose.config import InferenceSettings, to_dict
 from hccepose.core.io import atomic_write_json, atomic_write_text, check_plain_name, prepare_output_folder
+from hccepose.core.threads import ThreadGovernor, parse_threads
 from hccepose.detect.boxes import BoxDetection, DetectionFile, DetectionSource, GTBoxes
 from hccepose.detect.checkpoint import checkpoint_path
 from hccepose.detect.files import select_for_targets
@@ -191,12 +192,15 @@ def predict_split(
     min_score: float | None = None,
     top_k: int | None = None,
     settings: InferenceSettings | None = None,
+    threads: str | int | None = "auto",
 ) -> PredictSummary:
     """Estimate poses for every target image of a split. Boxes: ``detections`` (a file), ``gt_boxes`` (the oracle)
     or ``detector`` (a detector run folder / checkpoint / object, run here on each image; with none of the three,
     a given ``estimator``'s own detector). ``min_score`` / ``top_k`` (per object and image) filter detector and file
     boxes (the detector's default floor is 0.05, a file's 0), then the BOP19 selection of the targets file.
-    ``settings`` / ``strategy``: the Estimator's (when it is built here)."""
+    ``settings`` / ``strategy``: the Estimator's (when it is built here). ``threads``: a fixed CPU thread count, or
+    ``"auto"``: the thread governor (:mod:`hccepose.core.threads`) keeps the faster of torch's count and one thread
+    from image to image."""
     if estimator is not None and detector is None and detections is None and not gt_boxes:
         detector = estimator.detector
     if sum((detections is not None, bool(gt_boxes), detector is not None)) != 1:
@@ -238,6 +242,7 @@ def predict_split(
     if max_images is not None:
         images = images[:max_images]
     writer = PredictionWriter(Path(out_dir), save_coords=save_coords, csv_name=csv_name)
+    governor = ThreadGovernor(fixed=parse_threads(threads), cores=torch.get_num_threads())
     failed = empty = 0
     for scene_id, im_id in tqdm(images, desc="predict", unit="img", disable=not progress):
         scene = bop_split.scene(scene_id)
@@ -260,6 +265,7 @@ def predict_split(
                      source.name)
         estimates = estimator.estimate(image, K, boxes) if boxes else []
         writer.add_image(scene_id, im_id, K, estimates, time.perf_counter() - start, detect_ms)
+        governor.step_done()
     if empty:
         log.warning("%d of %d images had no detections (%s): no estimates for them", empty, len(images) - failed,
                     source.name)

@@ -14,7 +14,7 @@ import time
 from collections import Counter
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +40,7 @@ from hccepose.bop import (
 from hccepose.bop.images import DEPTH_MAX
 from hccepose.bop.models_dir import load_models_dir, write_models_dir
 from hccepose.bop.scene_files import load_camera_json
+from hccepose.config import check_fields, setting
 from hccepose.core.io import check_plain_name, is_owned, mark_owned, remove_owned
 from hccepose.mesh import Mesh
 from hccepose.render import render_rgb
@@ -77,36 +78,39 @@ class SynthConfig:
     (built-in object names, ids 1, 2, ... in the order given). ``obj_ids`` restricts the targets (default:
     all models). Ranges are (low, high)."""
 
-    out: str | Path
-    split: str = "train_pbr"
-    scenes: int = 1
-    images_per_scene: int = 10
-    seed: int = 0
-    models_dir: str | Path | None = None
-    objects: tuple[str, ...] = ()
-    obj_ids: tuple[int, ...] | None = None
-    width: int = 640
-    height: int = 480
-    K: tuple[float, float, float, float] | None = None  # fx, fy, cx, cy; default BOP-like for the size
-    targets_per_scene: tuple[int, int] = (2, 5)
-    distractors: int = 3
-    placement: str = "mixed"  # "mixed" (random orientations, some in the air) | "resting" (stable poses on the plane)
-    textures_dir: str | Path | None = None
-    min_visib: float = 0.1
-    visib_delta: float = 5.0
-    depth_scale: float = 0.1
-    supersample: int = 2
-    jpg_quality: int = 95
-    first_scene_id: int = 0
-    max_camera_tries: int = 50
-    max_layout_tries: int = 20
-    workers: int = 1
-    overwrite: bool = False
-    progress: bool = True
-    layout: LayoutParams = field(default_factory=LayoutParams)  # targets_per_scene/distractors/placement: above
+    out: str | Path = setting(help="dataset folder to write into")
+    split: str = setting("train_pbr", help="split folder name")
+    scenes: int = setting(1, help="number of scenes (layouts)", min=1)
+    images_per_scene: int = setting(10, help="cameras per scene", min=1)
+    seed: int = setting(0, help="random seed; one seed gives identical files", min=0)
+    models_dir: str | Path | None = setting(None, help="BOP models/ folder")
+    objects: tuple[str, ...] = setting((), help="built-in objects (ids 1, 2, ... in this order)")
+    obj_ids: tuple[int, ...] | None = setting(None, help="target objects (default: all)")
+    width: int = setting(640, help="image width", min=1, max=MAX_IMAGE_SIDE)
+    height: int = setting(480, help="image height", min=1, max=MAX_IMAGE_SIDE)
+    K: tuple[float, float, float, float] | None = setting(None, help="fx, fy, cx, cy (default: BOP-like for the size)")
+    targets_per_scene: tuple[int, int] = setting((2, 5), help="target instances per scene (low, high)", min=1)
+    distractors: int = setting(3, help="procedural distractor objects per scene", min=0)
+    placement: str = setting("mixed", help="mixed (random orientations, some in the air) or resting (stable poses "
+                                           "on the plane)", choices=PLACEMENTS)
+    textures_dir: str | Path | None = setting(None, help="images for backgrounds and textures")
+    min_visib: float = setting(0.1, help="visible fraction from which an instance counts as visible", min=0, max=1)
+    visib_delta: float = setting(5.0, help="BOP's visibility tolerance (mm)", min=0)
+    depth_scale: float = setting(0.1, help="depth PNG units in mm", above=0)
+    supersample: int = setting(2, help="RGB supersampling factor", min=1)
+    jpg_quality: int = setting(95, help="JPEG quality", min=1, max=100)
+    first_scene_id: int = setting(0, help="id of the first scene", min=0)
+    max_camera_tries: int = setting(50, help="cameras tried per image before giving up", min=1)
+    max_layout_tries: int = setting(20, help="layouts tried per scene before giving up", min=1)
+    workers: int = setting(1, help="synthesis processes", min=1)
+    overwrite: bool = setting(False, help="replace a split folder this program made")
+    progress: bool = setting(True, help="a progress bar")
+    layout: LayoutParams = setting(default_factory=LayoutParams, flag=False,
+                                   help="targets_per_scene/distractors/placement: above")
 
     def check(self) -> None:
-        """Raise ValueError naming the bad field."""
+        """Raise ValueError naming the bad field: the fields' own ranges (``config.validate``), then the rules
+        that join fields."""
         def need(cond: bool, name: str, msg: str) -> None:
             if not cond:
                 raise ValueError(f"SynthConfig.{name}: {msg}, got {getattr(self, name)!r}")
@@ -117,25 +121,16 @@ class SynthConfig:
             check_plain_name(self.split, "SynthConfig.split")
         except ValueError:
             need(False, "split", "must be a plain folder name like train_pbr or test (no '/', '.', '..')")
-        for name in ("scenes", "images_per_scene", "width", "height", "supersample", "workers",
-                     "max_camera_tries", "max_layout_tries"):
+        for name in ("scenes", "images_per_scene", "width", "height", "supersample", "workers", "seed",
+                     "distractors", "first_scene_id", "max_camera_tries", "max_layout_tries"):
             v = getattr(self, name)
-            need(isinstance(v, int) and not isinstance(v, bool) and v >= 1, name, "must be an integer >= 1")
-        for name in ("width", "height"):
-            need(getattr(self, name) <= MAX_IMAGE_SIDE, name, f"must be <= {MAX_IMAGE_SIDE} pixels")
-        need(isinstance(self.seed, int) and self.seed >= 0, "seed", "must be an integer >= 0")
-        need(isinstance(self.distractors, int) and self.distractors >= 0, "distractors", "must be an integer >= 0")
-        need(isinstance(self.first_scene_id, int) and self.first_scene_id >= 0, "first_scene_id", "must be >= 0")
+            need(isinstance(v, int) and not isinstance(v, bool), name, "must be an integer")
+        check_fields(self, "SynthConfig.")
         lo, hi = self.targets_per_scene
-        need(1 <= lo <= hi, "targets_per_scene", "must be (low, high) with 1 <= low <= high")
-        need(0.0 <= self.min_visib <= 1.0, "min_visib", "must be in [0, 1]")
-        need(self.visib_delta >= 0, "visib_delta", "must be >= 0 (mm)")
-        need(self.depth_scale > 0, "depth_scale", "must be > 0")
-        need(1 <= self.jpg_quality <= 100, "jpg_quality", "must be in [1, 100]")
+        need(lo <= hi, "targets_per_scene", "must be (low, high) with 1 <= low <= high")
         need(self.K is None or (len(self.K) == 4 and self.K[0] > 0 and self.K[1] > 0), "K",
              "must be (fx, fy, cx, cy) with fx, fy > 0")
         need(self.obj_ids is None or len(self.obj_ids) > 0, "obj_ids", "must list at least one id")
-        need(self.placement in PLACEMENTS, "placement", f"must be one of {PLACEMENTS}")
 
     @property
     def rgb_ext(self) -> str:
