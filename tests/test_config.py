@@ -74,13 +74,13 @@ def test_cpu_recipe_is_the_demos_training_and_flags_override_it(tmp_path):
 
     parser = argparse.ArgumentParser()
     add_arguments(parser)
-    (tmp_path / "c.yaml").write_text("optim:\n  lr: 0.001\n")
+    (tmp_path / "c.yaml").write_text("optim:\n  lr: 0.001\n  minutes: 2.0\n")  # minutes: not in the recipe
     args = parser.parse_args(["--recipe", "cpu", "--dataset", "d", "--config", str(tmp_path / "c.yaml"),
                               "--iterations", "10"])
     cfg = config_from_args(args)
     assert (cfg.network.preset, cfg.network.levels, cfg.loss.code_mask, cfg.data.augment_p) == ("lite", 4, "gt", 0.5)
     assert cfg.optim.lr == 0.001 and cfg.optim.iterations == 10  # the file over the recipe, the flag over both
-    assert cfg.optim.batch_size == 32 and cfg.optim.lr_schedule == "cosine"
+    assert cfg.optim.batch_size == 32 and cfg.optim.lr_schedule == "cosine" and cfg.optim.minutes == 2.0
 
 
 def test_config_files_round_trip_sectioned(tmp_path):

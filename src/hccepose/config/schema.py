@@ -180,8 +180,7 @@ def merge(data: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:
     """``data`` (sectioned) with leaf ``changes`` given by leaf name or by section mapping."""
     out = json.loads(json.dumps(data))
     for key, value in changes.items():
-        if isinstance(value, dict) and key in out and isinstance(out[key], dict) and \
-                set(value) <= set(out[key]):
+        if isinstance(value, dict) and isinstance(out.get(key), dict):  # a section: merged, leaf by leaf
             out[key].update(value)
             continue
         for section in out.values():
