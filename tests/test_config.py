@@ -137,3 +137,15 @@ def test_a_generated_synth_flag_reaches_the_files(tmp_path):
                  "--depth-scale", "1.0"]) == 0
     camera = json.loads(next((tmp_path / "ds" / "test").glob("*/scene_camera.json")).read_text())
     assert {entry["depth_scale"] for entry in camera.values()} == {1.0}
+
+
+def test_config_choices_are_their_owners_names():
+    """config sits below the modules that own these names, so it restates them; they must stay the same."""
+    from hccepose.core import codec
+    from hccepose.model import loss, network
+    from hccepose.pnp import REFINE_ERRORS, STRATEGIES
+
+    assert set(config.PRESETS) == set(network.PRESETS)
+    assert tuple(config.SCHEMES) == tuple(codec.SCHEMES)
+    assert tuple(config.WEIGHTINGS) == tuple(loss.WEIGHTINGS) and tuple(config.CODE_MASKS) == tuple(loss.CODE_MASKS)
+    assert tuple(config.STRATEGIES) == tuple(STRATEGIES) and tuple(config.REFINE_ERRORS) == tuple(REFINE_ERRORS)

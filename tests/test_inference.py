@@ -186,3 +186,13 @@ def test_estimate_without_boxes_uses_the_detector():
     assert est.estimate(image, K, []) == [] and detector.calls == 1  # given boxes (none) win over the detector
     with pytest.raises(ValueError, match=r"objects \[3, 4\].*objects \[1\]"):
         Estimator([net], detector=BoxesDetector([], (3, 4)))
+
+
+def test_estimator_reads_its_settings_as_attributes():
+    from hccepose.config import InferenceSettings
+    from hccepose.inference.estimator import Estimator
+
+    est = Estimator([], settings=InferenceSettings(strategy="bf", seed=7), mask_threshold=0.6)
+    assert (est.strategy, est.seed, est.mask_threshold, est.iterations) == ("bf", 7, 0.6, 150)
+    with pytest.raises(AttributeError, match="no_such_setting"):
+        est.no_such_setting  # noqa: B018

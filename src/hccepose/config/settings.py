@@ -8,8 +8,9 @@ from typing import Any
 
 from hccepose.config.schema import ConfigError, from_dict, merge, setting, to_dict, validate
 
+#: The choices below restate the names their owners define above this floor (model presets, codec schemes, loss
+#: weightings and code masks, PnP strategies and refinements); tests/test_config.py pins them equal.
 LR_SCHEDULES = ("constant", "cosine")
-SCHEDULE_CLOCKS = ("steps", "time")
 PRESETS = ("resnet34", "effnet-b4", "small", "lite")
 SCHEMES = ("hcce", "hbce", "cce")
 WEIGHTINGS = ("h0", "h1", "h3")

@@ -73,6 +73,9 @@ def inference_settings(settings: InferenceSettings | None = None, **overrides: A
     return dataclasses.replace(base, **overrides) if overrides else base  # replace() validates (__post_init__)
 
 
+_SETTING_NAMES = frozenset(f.name for f in dataclasses.fields(InferenceSettings))
+
+
 @dataclass
 class ObjectNetwork:
     """A trained network for one object with what decoding its output needs."""
@@ -133,34 +136,12 @@ class Estimator:
         if detector is not None:
             self.set_detector(detector)
 
-    # the settings, read as attributes (the Estimator's keyword arguments before InferenceSettings existed)
-    @property
-    def strategy(self) -> str:
-        return self.settings.strategy
-
-    @property
-    def iterations(self) -> int:
-        return self.settings.iterations
-
-    @property
-    def threshold_px(self) -> float:
-        return self.settings.threshold_px
-
-    @property
-    def threshold_output_px(self) -> float:
-        return self.settings.threshold_output_px
-
-    @property
-    def refine_error(self) -> str:
-        return self.settings.refine_error
-
-    @property
-    def mask_threshold(self) -> float:
-        return self.settings.mask_threshold
-
-    @property
-    def seed(self) -> int:
-        return self.settings.seed
+    def __getattr__(self, name: str) -> Any:
+        """The settings read as attributes (``est.strategy``, ``est.seed``, ...: the Estimator's keyword arguments
+        before InferenceSettings existed)."""
+        if name in _SETTING_NAMES and "settings" in self.__dict__:
+            return getattr(self.settings, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def set_detector(self, detector: BoxDetector) -> None:
         """Use ``detector`` for ``estimate`` without boxes. ValueError naming both id lists when it knows none of

@@ -20,8 +20,6 @@ from hccepose.model.network import PRESETS
 
 def network_config(cfg: TrainConfig) -> NetworkConfig:
     """The preset's NetworkConfig with cfg.network's sizes / levels / scheme / pretrained / overrides applied."""
-    if cfg.network.preset not in PRESETS:
-        raise ValueError(f"TrainConfig.preset must be one of {sorted(PRESETS)}, got {cfg.network.preset!r}")
     net = cfg.network
     changes: dict[str, Any] = {k: getattr(net, k) for k in ("input_size", "output_size", "levels", "scheme",
                                                              "pretrained") if getattr(net, k) is not None}
