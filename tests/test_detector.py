@@ -19,7 +19,7 @@ from hccepose.detect.checkpoint import load_detector_checkpoint, save_detector_c
 from hccepose.detect.files import load_any_detections, select_for_targets
 from hccepose.detect.network import build_detector, load_pretrained_backbone, preset_config
 from hccepose.detect.predictor import Detector, DetectorSource, keep_top_k_per_object
-from hccepose.detect.targets import decode_boxes, detection_loss, encode_targets
+from hccepose.detect.targets import cell_centres, decode_boxes, detection_loss, encode_targets
 from hccepose.evaluate.detections import GTImage, coco_box_ap
 
 
@@ -33,7 +33,8 @@ def test_box_targets_round_trip():
     centres = np.stack([xs, ys]) * stride + stride / 2
     dist = np.concatenate([centres - t.boxes[:2], t.boxes[2:] - centres])  # exact where weight > 0
     logits = torch.logit(torch.from_numpy(t.heat).clamp(1e-6, 1 - 1e-6))[None]
-    out_boxes, scores, cls = decode_boxes(logits, torch.from_numpy(dist).float()[None], stride, top_k=3)[0]
+    out_boxes, scores, cls = decode_boxes(logits, torch.from_numpy(dist).float()[None], stride, top_k=3,
+                                         vote_window=1)[0]
     order = np.lexsort((out_boxes[:, 0], cls))
     expected = np.lexsort((boxes[:, 0], classes))
     np.testing.assert_allclose(out_boxes[order], boxes[expected], atol=1e-4)
@@ -46,6 +47,34 @@ def test_box_targets_round_trip():
     d = torch.from_numpy(dist).float()[None]
     assert detection_loss(logits, d, *args, stride)["box_loss"].item() == pytest.approx(0.0, abs=1e-5)
     assert detection_loss(logits, d + 5.0, *args, stride)["box_loss"].item() > 0.1
+
+
+def test_decode_votes_over_the_peak_neighbourhood():
+    """A peak's box is the score**2-weighted mean of the 3x3 cells' boxes, per class; the cells of another class
+    do not vote, and the map's edge (zero padding) weighs nothing."""
+    stride, h, w = 4, 6, 7
+    heat = torch.full((1, 2, h, w), 1e-4)
+    heat[0, 0, 2, 3], heat[0, 0, 2, 4], heat[0, 0, 3, 3] = 0.9, 0.6, 0.3  # class 0: a peak and two neighbours
+    heat[0, 1, 0, 0], heat[0, 1, 0, 1] = 0.8, 0.4  # class 1: a peak in the corner and one neighbour
+    centres = cell_centres(h, w, stride).numpy()
+    rng = np.random.default_rng(0)
+    boxes = np.concatenate([centres - 5.0, centres + 7.0]) + rng.uniform(-2, 2, (4, h, w))
+    dist = np.concatenate([centres - boxes[:2], boxes[2:] - centres])
+    out_boxes, scores, cls = decode_boxes(torch.logit(heat), torch.from_numpy(dist).float()[None], stride, top_k=2)[0]
+    assert list(cls) == [0, 1] and scores == pytest.approx([0.9, 0.8], abs=1e-6)
+
+    def mean(cells: list[tuple[int, int, float]]) -> np.ndarray:
+        wts = np.array([p for _, _, p in cells]) ** 2
+        return sum(wt * boxes[:, y, x] for wt, (y, x, _) in zip(wts, cells)) / wts.sum()
+
+    others = [(y, x, 1e-4) for y in range(1, 4) for x in range(2, 5) if (y, x) not in {(2, 3), (2, 4), (3, 3)}]
+    np.testing.assert_allclose(out_boxes[0], mean([(2, 3, 0.9), (2, 4, 0.6), (3, 3, 0.3), *others]), atol=1e-4)
+    corner = [(y, x, 1e-4) for y in range(2) for x in range(2) if (y, x) not in {(0, 0), (0, 1)}]
+    np.testing.assert_allclose(out_boxes[1], mean([(0, 0, 0.8), (0, 1, 0.4), *corner]), atol=1e-4)
+    # without voting each peak reads its own cell
+    own, _, _ = decode_boxes(torch.logit(heat), torch.from_numpy(dist).float()[None], stride, top_k=2,
+                             vote_window=1)[0]
+    np.testing.assert_allclose(own, boxes[:, [2, 0], [3, 0]].T, atol=1e-4)
 
 
 def _gt() -> list[GTImage]:

@@ -5,8 +5,9 @@ holding its centre, sigma = ``alpha`` x (box side) / 6 per axis; the cells insid
 ellipse regress the box (their weights follow the Gaussian and sum to 1 per box; a smaller box wins where two
 overlap). The loss is the penalty-reduced focal loss of CenterNet on the heatmap plus ``box_weight`` x the
 GIoU loss of the boxes the regressing cells predict. Decoding keeps the 3x3 local maxima of the heatmap and
-reads each one's box from its four distances. All coordinates are pixel edges of the network input
-(:mod:`hccepose.detect.network`); boxes are (x1, y1, x2, y2).
+reads each one's box from the four distances of the cells around it, weighted by their score squared (chosen
+on the demo's val splits). All coordinates are pixel edges of the network input (:mod:`hccepose.detect.network`);
+boxes are (x1, y1, x2, y2).
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 import torch.nn.functional as F
-from torchvision.ops import generalized_box_iou_loss
 
 #: sigma of the Gaussians as a fraction of the box side / 6 (TTFNet's alpha = beta = 0.54)
 ALPHA = 0.54
@@ -88,6 +88,8 @@ def detection_loss(heat_logits: torch.Tensor, dist: torch.Tensor, heat: torch.Te
                    weight: torch.Tensor, stride: int, box_weight: float = 5.0) -> dict[str, torch.Tensor]:
     """{"loss", "heat_loss", "box_loss"} of a batch: outputs [B, K, h, w] / [B, 4, h, w], targets of
     :func:`encode_targets` stacked ([B, K, h, w], [B, 4, h, w], [B, h, w])."""
+    from torchvision.ops import generalized_box_iou_loss  # here: decoding (inference) needs no torchvision
+
     heat_loss = focal_loss(heat_logits, heat)
     sel = weight > 0
     if sel.any():
@@ -99,20 +101,36 @@ def detection_loss(heat_logits: torch.Tensor, dist: torch.Tensor, heat: torch.Te
     return {"loss": heat_loss + box_weight * box_loss, "heat_loss": heat_loss, "box_loss": box_loss}
 
 
+def vote_boxes(probs: torch.Tensor, boxes: torch.Tensor, window: int = 3, power: float = 2.0) -> torch.Tensor:
+    """[B, K, 4, h, w]: at every cell and class, the mean of the boxes ``boxes`` [B, 4, h, w] that the cells of
+    the ``window`` x ``window`` neighbourhood predict, weighted by their class probability ``probs`` [B, K, h, w]
+    to the ``power`` (cells off the map weigh nothing). A peak's neighbours see the same object, so their mean
+    box is steadier than the peak cell's own."""
+    b, k, h, w = probs.shape
+    weight = probs ** power
+    num = F.avg_pool2d((weight[:, :, None] * boxes[:, None]).reshape(b, k * 4, h, w), window, 1, window // 2)
+    den = F.avg_pool2d(weight, window, 1, window // 2)
+    return num.reshape(b, k, 4, h, w) / den[:, :, None].clamp_min(1e-12)
+
+
 def decode_boxes(heat_logits: torch.Tensor, dist: torch.Tensor, stride: int, top_k: int = 100,
-                 min_score: float = 0.0) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+                 min_score: float = 0.0, vote_window: int = 3) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Per image: (boxes [n, 4] x1 y1 x2 y2, scores [n], class indices [n]) of the heatmap's 3x3 local maxima
-    with a score >= ``min_score``, at most ``top_k``, best first."""
+    with a score >= ``min_score``, at most ``top_k``, best first. Each box is the :func:`vote_boxes` mean over
+    the peak's ``vote_window`` neighbourhood (1: the peak cell's own box)."""
     p = torch.sigmoid(heat_logits.float())
     peaks = p * (F.max_pool2d(p, 3, stride=1, padding=1) == p)
     b, k, h, w = p.shape
     scores, idx = peaks.flatten(1).topk(min(top_k, k * h * w), dim=1)
-    all_boxes = distances_to_boxes(dist.float(), stride).flatten(2)  # [B, 4, h*w]
+    boxes = distances_to_boxes(dist.float(), stride)  # [B, 4, h, w]
+    if vote_window > 1:
+        per_class = vote_boxes(p, boxes, vote_window).permute(0, 2, 1, 3, 4).flatten(2)  # [B, 4, K*h*w]
+    else:
+        per_class = boxes.flatten(2).repeat(1, 1, k)
     out = []
     for i in range(b):
         keep = scores[i] >= min_score
         s, j = scores[i][keep], idx[i][keep]
-        cls, cell = j // (h * w), j % (h * w)
-        out.append((all_boxes[i][:, cell].T.cpu().numpy().astype(np.float64), s.cpu().numpy().astype(np.float64),
-                    cls.cpu().numpy()))
+        out.append((per_class[i][:, j].T.cpu().numpy().astype(np.float64), s.cpu().numpy().astype(np.float64),
+                    (j // (h * w)).cpu().numpy()))
     return out
