@@ -17,6 +17,9 @@ WEIGHTINGS = ("h0", "h1", "h3")
 CODE_MASKS = ("predicted", "gt")
 STRATEGIES = ("f", "b", "bf", "bfu")
 REFINE_ERRORS = ("object", "image")
+SCORINGS = ("marginal", "count")
+#: pnp.MIN_CONFIDENCE restated (config sits below pnp; tests/test_pnp_settings.py pins them equal).
+MIN_CONFIDENCE = 0.02
 
 
 
@@ -174,6 +177,11 @@ class InferenceSettings:
     threshold_px: float = setting(2.0, help="RANSAC inlier threshold in image pixels", above=0)
     threshold_output_px: float = setting(1.5, help="the threshold's floor in network output pixels", above=0)
     refine_error: str = setting("object", help="what the final refinement minimises", choices=REFINE_ERRORS)
+    scoring: str = setting("marginal", help="how RANSAC ranks hypotheses: the MSAC score over 0.5-4x the threshold "
+                                            "(marginal) or the inlier count at it (count, the first round)",
+                           choices=SCORINGS)
+    min_confidence: float = setting(MIN_CONFIDENCE, help="poses whose PnP confidence (share of pixels the pose "
+                                                         "explains) is below this are failures", min=0, max=1)
     mask_threshold: float = setting(0.5, help="mask probability from which a pixel's correspondences are used",
                                     above=0, max=0.999999)
     seed: int = setting(0, help="RANSAC seed")

@@ -10,7 +10,8 @@ Per object, all detections of one image go through its network as one batch:
 
 Score of a pose: the detection score times the PnP confidence (:func:`hccepose.pnp.confidence.pose_confidence`:
 the share of the mask pixels whose front and back points the final pose reprojects within a fraction of the
-object's apparent size, the front nearer than the back); below ``pnp.MIN_CONFIDENCE`` the pose is not a success.
+object's apparent size, the front nearer than the back); below the setting ``min_confidence`` (default
+``pnp.MIN_CONFIDENCE``) the pose is not a success. ``scoring`` picks the PnP's hypothesis ranking.
 The predicted visible mask is also returned in image coordinates (the output crop warped back, nearest).
 
 With a depth image (``estimate(image, K, boxes, depth=D)``, mm, 0 = none) each pose then goes through the RGB-D path
@@ -377,7 +378,7 @@ class Estimator:
         grid, threshold_px = crop_pixel_grid(crop, net.output_size), self.inlier_threshold(crop, net.output_size)
         pnp = solve_pose(dec.mask[b], dec.front_xyz[b], dec.back_xyz[b], grid, job.K, strategy=self.strategy,
                          iterations=self.iterations, threshold_px=threshold_px, rng=self.seed,
-                         refine_error=self.refine_error)
+                         refine_error=self.refine_error, scoring=self.scoring, min_confidence=self.min_confidence)
         t5 = time.perf_counter()
         R, t, success, confidence, modality, fallback, depth_ms = pnp.R, pnp.t, pnp.success, pnp.confidence, \
             "rgb", "", {}
