@@ -81,6 +81,7 @@ def test_cpu_recipe_is_the_demos_training_and_flags_override_it(tmp_path):
     assert (cfg.network.preset, cfg.network.levels, cfg.loss.code_mask, cfg.data.augment_p) == ("lite", 4, "gt", 0.5)
     assert cfg.optim.lr == 0.001 and cfg.optim.iterations == 10  # the file over the recipe, the flag over both
     assert cfg.optim.batch_size == 32 and cfg.optim.lr_schedule == "cosine" and cfg.optim.minutes == 2.0
+    assert cfg.data.workers == 1  # one loader process beside training: it holds up on a busy CPU
 
 
 def test_config_files_round_trip_sectioned(tmp_path):

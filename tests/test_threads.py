@@ -119,3 +119,24 @@ def test_set_threads_sets_torch():
     finally:
         set_threads(before)
     assert usable_cores() >= 1
+
+
+def test_training_governor_leaves_a_core_to_each_loader_worker():
+    """On a CPU, ``auto`` starts from torch's count less one thread per data-loading worker (never below 1);
+    a fixed count and a GPU keep their count."""
+    import torch
+
+    from hccepose.train.run import thread_governor
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(4)
+        cpu = torch.device("cpu")
+        assert thread_governor("auto", cpu, workers=0).candidates == [4, 1]
+        assert thread_governor("auto", cpu, workers=1).candidates == [3, 1]
+        assert thread_governor("auto", cpu, workers=6).candidates == [1]
+        assert thread_governor("2", cpu, workers=1).candidates == [2]
+        torch.set_num_threads(4)  # a governor applies its count when it is made
+        assert thread_governor("auto", torch.device("cuda"), workers=3).candidates == [4]
+    finally:
+        torch.set_num_threads(before)

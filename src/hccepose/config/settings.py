@@ -194,14 +194,15 @@ class InferenceSettings:
 #: config file and the flags. ``paper``: the defaults (ResNet34 at 256 px, 8 levels, lr 2e-4, ~50k GPU
 #: iterations). ``cpu``: what the demo trains on a laptop CPU: the narrow ``lite`` network at 64 px with the 4 code
 #: levels that a few thousand steps learn, batch 32, a warmed-up cosine from lr 6e-3, the code loss on the GT
-#: mask, the colour chain on half the crops, data loading in the training process, a fixed 4,800 steps (about
-#: 13 minutes on two idle cores; README).
+#: mask, the colour chain on half the crops, one data-loading worker beside the training process (with
+#: ``--threads auto`` the training then takes the other cores: on a busy machine this holds up far better than
+#: loading in the training process, benchmarks/train_under_load.py), a fixed 4,800 steps (README: how long).
 
 
 RECIPES: dict[str, dict[str, Any]] = {
     "paper": {},
     "cpu": {"preset": "lite", "levels": 4, "batch_size": 32, "lr": 6e-3, "lr_schedule": "cosine", "warmup": 0.02,
-            "code_mask": "gt", "augment_p": 0.5, "workers": 0, "cache_images": True, "iterations": 4800,
+            "code_mask": "gt", "augment_p": 0.5, "workers": 1, "cache_images": True, "iterations": 4800,
             "checkpoint_interval": 500},
 }
 

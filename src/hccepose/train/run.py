@@ -90,7 +90,7 @@ def setup_run(cfg: TrainConfig, ctx: DistContext, t_start: float) -> Run:
     """Seed, load the object and its crops, build the network (the same initial weights on every rank), the
     loss, Adam and the AMP scaler. The DDP wrapper is made by :func:`resume_from` (after the weights are final)."""
     device = resolve_device(cfg.run.device, ctx.local_rank)
-    threads = thread_governor(cfg.run.threads, device)
+    threads = thread_governor(cfg.run.threads, device, cfg.data.workers)
     net_cfg = network_config(cfg)
     if ctx.main:
         Path(cfg.run.out).mkdir(parents=True, exist_ok=True)
@@ -114,16 +114,17 @@ def setup_run(cfg: TrainConfig, ctx: DistContext, t_start: float) -> Run:
                memory_format=memory_format, t_start=t_start, threads=threads)
 
 
-def thread_governor(threads: str, device: torch.device) -> ThreadGovernor:
+def thread_governor(threads: str, device: torch.device, workers: int = 0) -> ThreadGovernor:
     """``--threads``: a fixed count, or (``auto``) on a CPU the governor that keeps the faster of the count torch
-    starts with (all cores, or OMP_NUM_THREADS) and one thread as the machine's load changes
-    (:mod:`hccepose.core.threads`); on a GPU the count torch has. It never raises the count above torch's own,
-    so a process that set one thread (a forked DDP rank, say) keeps it."""
+    starts with (all cores, or OMP_NUM_THREADS) less one per data-loading worker (each worker is a busy process
+    of its own) and one thread, as the machine's load changes (:mod:`hccepose.core.threads`); on a GPU the count
+    torch has. It never raises the count above torch's own, so a process that set one thread (a forked DDP rank,
+    say) keeps it."""
     fixed = parse_threads(threads, "--threads")
     start = torch.get_num_threads()
     if fixed is None and device.type != "cpu":
         fixed = start
-    return ThreadGovernor(fixed=fixed, cores=start)
+    return ThreadGovernor(fixed=fixed, cores=max(1, start - workers) if device.type == "cpu" else start)
 
 
 def resume_from(run: Run, resume: bool) -> None:
