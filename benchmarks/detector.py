@@ -11,7 +11,7 @@
   what the cpu preset's half resolution saves.
 - ``load``: os.getloadavg() before training, after training and after timing (the machine may be shared).
 
-Usage: ``python benchmarks/detector.py [--data /tmp/hccepose-det-bench] [--iterations 900] [--minutes 6]``
+Usage: ``python benchmarks/detector.py [--data /tmp/hccepose-det-bench] [--iterations 1000] [--minutes 6]``
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=40)
     ap.add_argument("--images-per-scene", type=int, default=15)
     ap.add_argument("--test-scenes", type=int, default=10)
-    ap.add_argument("--iterations", type=int, default=900)
+    ap.add_argument("--iterations", type=int, default=1000)
     ap.add_argument("--minutes", type=float, default=None)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--fresh", action="store_true", help="retrain even when the run folder holds a checkpoint")

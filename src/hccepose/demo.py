@@ -42,7 +42,7 @@ class DemoConfig:
     out: str = "hccepose-demo"
     object: str | None = None  # built-in object name; None: the default asymmetric one
     iterations: int = 4000  # pose training steps (the cpu recipe's network)
-    detector_iterations: int = 800  # detector training steps (its cpu preset)
+    detector_iterations: int = 1000  # detector training steps (its cpu preset)
     minutes: float | None = None  # an optional time budget for the pose training (stops at the earlier end)
     train_scenes: int = 40
     val_scenes: int = 4

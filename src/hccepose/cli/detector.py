@@ -31,7 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--preset", choices=("cpu", "gpu"), default="cpu",
                    help="cpu: half resolution, learns within minutes; gpu: full resolution, ResNet34 [cpu]")
     t.add_argument("--iterations", type=positive_int,
-                   help="training steps [cpu preset 900 (about 6 min on 2 cores), gpu 10000]")
+                   help="training steps [cpu preset 1000 (under 6 min on 2 idle cores), gpu 10000]")
     t.add_argument("--minutes", type=positive_float, help="time budget: stop (and checkpoint) after M minutes")
     t.add_argument("--batch-size", dest="batch_size", type=positive_int, default=16, help="per process [16]")
     t.add_argument("--lr", type=positive_float, default=2e-3, help="Adam learning rate (cosine decay) [2e-3]")

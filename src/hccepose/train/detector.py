@@ -58,7 +58,7 @@ log = logging.getLogger(__name__)
 
 #: default training steps per preset: cpu sized to about 6 minutes on 2 idle cores (benchmarks/detector.py
 #: measures time and AP); gpu a longer schedule at full resolution
-PRESET_ITERATIONS = {"cpu": 900, "gpu": 10000}
+PRESET_ITERATIONS = {"cpu": 1000, "gpu": 10000}
 
 
 @dataclass
