@@ -370,6 +370,8 @@ CASES = [
     Case("detector eval plain coco, no map", "detector eval --dataset {base}/ds --split test --detections "
          "{case}/coco.json", words=("--image-map",), setup=lambda c: (c / "coco.json").write_text(
              '[{"image_id": 1, "category_id": 1, "bbox": [0, 0, 5, 5], "score": 0.5}]')),
+    # ---- warmup
+    Case("warmup unknown part", "warmup --parts pnp,gpu", words=("--parts", "render,pnp,rgbd")),
     # ---- the command itself
     Case("no command", "", words=()),
     Case("unknown command", "nosuch", words=("invalid choice",)),

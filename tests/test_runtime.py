@@ -119,3 +119,70 @@ def test_predict_runtime_onnxruntime_from_an_exported_file(tmp_path):
             np.testing.assert_allclose(a["t"], b["t"], atol=0.05)  # mm: float32 rounding through RANSAC
             np.testing.assert_allclose(a["R"], b["R"], atol=1e-3)
     assert main(common + ["--checkpoints", str(onnx_file), "--out", str(tmp_path / "x")]) == 2  # torch + .onnx
+
+
+def test_an_onnx_estimator_runs_without_torch(tmp_path):
+    """predict's modules and an Estimator of an exported file import neither torch nor torchvision (a fresh
+    process), and give the pose that the checkpoint gives with torch."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "lite.onnx"
+    export_pose_network(load_checkpoint(CKPT), out)
+    K_small = np.array([[150.0, 0.0, 64.0], [0.0, 150.0, 48.0], [0.0, 0.0, 1.0]])
+    image = np.random.default_rng(0).integers(0, 255, (96, 128, 3), dtype=np.uint8)
+    np.save(tmp_path / "image.npy", image)
+    code = f"""
+import json, sys
+import numpy as np
+import hccepose.cli.predict
+from hccepose.detect.boxes import BoxDetection
+from hccepose.inference.estimator import Estimator
+est = Estimator.from_checkpoints([{str(out)!r}], runtime="onnxruntime", runtime_threads=1, mask_threshold=0.01)
+image = np.load({str(tmp_path / "image.npy")!r})
+(e,) = est.estimate(image, np.array({K_small.tolist()}), [BoxDetection(1, (40.0, 30.0, 40.0, 36.0), 1.0, "given")])
+print(json.dumps({{"modules": sorted(m for m in ("torch", "torchvision") if m in sys.modules),
+                  "pixels": int(e.crop_mask.sum()), "front": float(np.nansum(e.front_xyz[e.crop_mask]))}}))
+"""
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert res.returncode == 0, res.stderr
+    got = json.loads(res.stdout.strip().splitlines()[-1])
+    assert got["modules"] == []
+    ref = Estimator.from_checkpoints([CKPT], mask_threshold=0.01)
+    (r,) = ref.estimate(image, K_small, [BoxDetection(1, (40.0, 30.0, 40.0, 36.0), 1.0, "given")])
+    assert got["pixels"] == int(r.crop_mask.sum()) > 0
+    assert got["front"] == pytest.approx(float(np.nansum(r.front_xyz[r.crop_mask])), rel=1e-5)
+
+
+def test_warmup_leaves_no_kernel_to_compile_for_a_prediction(exact):
+    """After compile_kernels, estimating (every PnP strategy, and the RGB-D path with ICP) compiles nothing new."""
+    from hccepose.config import STRATEGIES
+    from hccepose.inference.warmup import compile_kernels, kernel_signatures
+    from hccepose.render import render_object
+
+    net, box = exact
+    mesh, _ = builtin_object("drill")
+    compile_kernels(("pnp", "rgbd"))
+    before = kernel_signatures()
+    assert before["hccepose.pnp.inliers._marginal_kernel"] and before["hccepose.rgbd.ransac._msac_costs"]
+    image = np.zeros((240, 320, 3), np.uint8)
+    depth = render_object(mesh, K, R_GT, T_GT, 320, 240).front_depth
+    det = [BoxDetection(1, tuple(box), 1.0, "gt")]
+    for strategy in STRATEGIES:
+        (e,) = Estimator([net], strategy=strategy).estimate(image, K, det)
+        assert e.success
+    (e,) = Estimator([net], models={1: mesh}).estimate(image, K, det, depth=depth)
+    assert e.modality == "rgbd"
+    assert kernel_signatures() == before
+
+
+def test_warmup_command(capsys):
+    from hccepose.cli import main
+
+    assert main(["warmup", "--parts", "pnp"]) == 0
+    assert "pnp" in capsys.readouterr().out
+    assert main(["warmup", "--parts", "cuda"]) == 2
+    assert "--parts" in capsys.readouterr().err

@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "detector": ("hccepose.cli.detector", "train / run / score the 2D detector (boxes for predict)"),
     "predict": ("hccepose.cli.predict", "estimate poses on a split or an image; BOP results CSV"),
     "export": ("hccepose.cli.export", "write a trained pose network as an ONNX file (for --runtime onnxruntime)"),
+    "warmup": ("hccepose.cli.warmup", "compile the numba kernels into numba's cache (once, after installing)"),
     "eval": ("hccepose.cli.evaluate", "score a results CSV: BOP19 AR, ADD(-S), coordinates, segmentation"),
     "report": ("hccepose.cli.report", "write an HTML report for a prediction folder"),
     "demo": ("hccepose.cli.demo", "the whole pipeline on a built-in object: synth, train, predict, eval, report"),

@@ -1,13 +1,43 @@
 """Where 2D boxes come from: detection files (BOP 2023 / COCO), the GT oracle, any detection source, and the
 project's own detector (:mod:`.network`, :mod:`.targets`, :mod:`.predictor`, :mod:`.checkpoint`)."""
 
-from hccepose.detect.boxes import BoxDetection, DetectionFile, DetectionSource, GTBoxes
-from hccepose.detect.checkpoint import load_detector_checkpoint, save_detector_checkpoint
-from hccepose.detect.files import load_any_detections, load_image_map, select_for_targets
-from hccepose.detect.network import PRESETS, DetectorConfig, build_detector, load_pretrained_backbone, preset_config
-from hccepose.detect.predictor import Detector, DetectorSource, keep_top_k_per_object
+from __future__ import annotations
 
-__all__ = ["PRESETS", "BoxDetection", "DetectionFile", "DetectionSource", "Detector", "DetectorConfig", "GTBoxes",
-           "DetectorSource", "build_detector", "keep_top_k_per_object", "load_any_detections",
-           "load_detector_checkpoint", "load_image_map", "load_pretrained_backbone", "preset_config",
-           "save_detector_checkpoint", "select_for_targets"]
+import importlib
+from typing import Any
+
+#: public name -> the submodule defining it, imported on first use (``import hccepose.X.sub`` does not
+#: import the others: the submodules that need no torch stay torch-free)
+_EXPORTS = {
+    "BoxDetection": "boxes",
+    "DetectionFile": "boxes",
+    "DetectionSource": "boxes",
+    "GTBoxes": "boxes",
+    "load_detector_checkpoint": "checkpoint",
+    "save_detector_checkpoint": "checkpoint",
+    "load_any_detections": "files",
+    "load_image_map": "files",
+    "select_for_targets": "files",
+    "PRESETS": "network",
+    "DetectorConfig": "network",
+    "build_detector": "network",
+    "load_pretrained_backbone": "network",
+    "preset_config": "network",
+    "Detector": "predictor",
+    "DetectorSource": "predictor",
+    "keep_top_k_per_object": "predictor",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -20,7 +20,6 @@ from pathlib import Path
 
 import torch
 import torch.nn.functional as F
-import torchvision
 from torch import nn
 
 from hccepose.model.torch_files import read_torch_file
@@ -105,6 +104,8 @@ class CentreBoxNet(nn.Module):
 
     def __init__(self, cfg: DetectorConfig) -> None:
         super().__init__()
+        import torchvision  # here, not at import: an exported detector (its config only) runs without it
+
         self.cfg = cfg
         trunk = getattr(torchvision.models, cfg.backbone)(weights=None)
         self.stem = nn.Sequential(trunk.conv1, trunk.bn1, trunk.relu, trunk.maxpool)

@@ -29,30 +29,32 @@ import dataclasses
 import logging
 import time
 from collections import defaultdict
-from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
-import torch
 
 from hccepose.config import ConfigError, InferenceSettings
 from hccepose.core import codec
 from hccepose.core.crops import crop_mask_to_image, warp_image
 from hccepose.core.geometry import CropBox, crop_pixel_grid, square_crop
-from hccepose.core.images import normalise_images
 from hccepose.core.model_info import ModelInfo
 from hccepose.detect.boxes import BoxDetection
-from hccepose.detect.export import load_detector
-from hccepose.inference.runtime import RUNTIMES, OnnxPoseNetwork, check_runtime
-from hccepose.mesh import Mesh
-from hccepose.model.checkpoint import build_model, load_checkpoint
-from hccepose.model.decode import DecodedOutput, decode_codes, output_probabilities
-from hccepose.model.export import pose_onnx_bytes, pose_record
+from hccepose.inference.runtime import RUNTIMES, OnnxPoseNetwork, check_runtime, default_threads
+from hccepose.model.decode import DecodedOutput, decode_codes
 from hccepose.pnp.solver import solve_pose
 from hccepose.rgbd import ModelSurface, RGBDSettings, check_depth, solve_pose_rgbd
+
+if TYPE_CHECKING:
+    import torch
+
+    from hccepose.mesh import Mesh
+
+# torch (and torchvision) are imported where a torch network is built or run: an Estimator of exported .onnx
+# files runs without them (benchmarks/cold_start.py measures the import time this saves)
 
 __all__ = ["RUNTIMES", "STAGES", "BoxDetector", "Estimator", "ObjectNetwork", "PoseEstimate", "crop_mask_to_image",
            "inference_settings", "resolve_checkpoint"]
@@ -116,6 +118,8 @@ class ObjectNetwork:
 
     def to_onnx(self, threads: int | None = None, device: str = "cpu") -> ObjectNetwork:
         """This network (a torch module) exported in memory and run by onnxruntime."""
+        from hccepose.model.export import pose_onnx_bytes, pose_record
+
         record = pose_record(self.obj_id, self.info, self.scheme, self.levels, self.decode_levels, self.crop_scale,
                              self.input_size, self.output_size, source=f"in-memory export of object {self.obj_id}")
         data = pose_onnx_bytes(self.model, self.input_size, codec.code_channels(self.scheme, self.levels), record)
@@ -164,9 +168,9 @@ class Estimator:
         correspondences are used). ``detector``: where ``estimate`` takes boxes from when it is given none.
 
         ``runtime``: "torch", or "onnxruntime" (torch modules are exported in memory; networks of ONNX files need
-        it). ``runtime_threads``: onnxruntime's intra-op threads (default: torch's thread count). ``pnp_threads``:
-        PnP of that many instances at once (a thread pool over ``pnp.solve_pose``). ``max_batch``: crops per
-        network call.
+        it). ``runtime_threads``: onnxruntime's intra-op threads (default: ``runtime.default_threads()``).
+        ``pnp_threads``: PnP of that many instances at once (a thread pool over ``pnp.solve_pose``). ``max_batch``:
+        crops per network call.
 
         ``models``: meshes by object id, for the RGB-D path's ICP (without an object's mesh its depth pose is the
         3D-3D RANSAC's); ``rgbd``: the RGB-D path's settings."""
@@ -182,8 +186,8 @@ class Estimator:
         self._pool: ThreadPoolExecutor | None = None
         if len({n.obj_id for n in networks}) != len(networks):
             raise ValueError("two checkpoints are for the same object id")
-        self.device = torch.device(device)
-        threads = runtime_threads if runtime_threads is not None else torch.get_num_threads()
+        self.device = str(device)
+        threads = runtime_threads if runtime_threads is not None else default_threads()
         self.networks: dict[int, ObjectNetwork] = {}
         for net in networks:
             if isinstance(net.model, OnnxPoseNetwork):
@@ -193,7 +197,9 @@ class Estimator:
             elif runtime == "onnxruntime":
                 net = net.to_onnx(threads=threads, device=device)
             else:
-                net.model.to(self.device, memory_format=torch.channels_last).eval()  # NHWC: faster convolutions
+                import torch
+
+                net.model.to(torch.device(device), memory_format=torch.channels_last).eval()  # NHWC: faster
             self.networks[net.obj_id] = net
         self.detector: BoxDetector | None = None
         if detector is not None:
@@ -234,14 +240,19 @@ class Estimator:
         ``.onnx`` exports); ``detector``: a detector run folder (RUN/detector.pt), its file, or a detector object;
         ``kwargs``: the constructor's other keywords and setting overrides. The settings are checked, and the
         detector is loaded and matched with the checkpoints' objects, before any pose checkpoint is read."""
-        if device.startswith("cuda") and not torch.cuda.is_available():
-            raise RuntimeError(f"device {device!r} requested but CUDA is not available")
+        if device.startswith("cuda"):
+            import torch
+
+            if not torch.cuda.is_available():
+                raise RuntimeError(f"device {device!r} requested but CUDA is not available")
         check_runtime(runtime)
         settings = inference_settings(settings, **{k: v for k, v in kwargs.items() if k in _SETTING_NAMES})
         options = {k: v for k, v in kwargs.items() if k not in _SETTING_NAMES}
         if isinstance(detector, (str, Path)):
+            from hccepose.detect.export import load_detector
+
             detector = load_detector(detector, device=device)
-        threads = options.get("runtime_threads") or torch.get_num_threads()
+        threads = options.get("runtime_threads") or default_threads()
         networks = []
         for path in paths:
             if Path(path).suffix == ".onnx":
@@ -250,6 +261,8 @@ class Estimator:
                                      f"onnxruntime), not {runtime!r}")
                 networks.append(ObjectNetwork.from_onnx(OnnxPoseNetwork(path, threads=threads, device=device)))
                 continue
+            from hccepose.model.checkpoint import build_model, load_checkpoint
+
             ckpt = load_checkpoint(resolve_checkpoint(path))
             networks.append(ObjectNetwork(
                 obj_id=ckpt.obj_id, model=build_model(ckpt, "cpu"), info=ckpt.info, scheme=ckpt.scheme,
@@ -284,7 +297,8 @@ class Estimator:
                        image_mask: bool = True, depths: Sequence[np.ndarray | None] | None = None
                        ) -> list[list[PoseEstimate]]:
         """:meth:`estimate` of several images at once: per object, the crops of all images go through its network
-        together (at most ``max_batch`` per call), then the PnP of every instance (``pnp_threads`` at a time).
+        together (at most ``max_batch`` per call), then the PnP of every instance (``pnp_threads`` at a time, a
+        call's instances starting while the next call runs).
         ``detections``: one list per image (None, or a None entry: the detector's); ``depths``: one depth image
         (or None) per image. Returns one list per image."""
         images = [_check_image(im) for im in images]
@@ -309,28 +323,37 @@ class Estimator:
             for obj_id in groups:
                 self.surface(obj_id)  # built here, not by the PnP threads
         jobs: list[_PnPJob] = []
+        pending: list[_PnPJob | Future[PoseEstimate]] = []
         for obj_id, items in groups.items():
             for start in range(0, len(items), self.max_batch):
                 chunk = items[start:start + self.max_batch]
-                jobs.extend(self._network_stage(self.networks[obj_id], images, Ks, dets, chunk, image_mask,
-                                                depth_list))
+                ready = self._network_stage(self.networks[obj_id], images, Ks, dets, chunk, image_mask, depth_list)
+                jobs.extend(ready)
+                pending.extend(self._start_pnp(ready))  # with PnP threads: solved while the next network call runs
         out: list[dict[int, PoseEstimate]] = [{} for _ in images]
-        for job, est in zip(jobs, self._map(self._pnp_stage, jobs)):
+        for job, est in zip(jobs, (p.result() if isinstance(p, Future) else self._pnp_stage(p) for p in pending)):
             out[job.image][job.index] = est
         return [[o[j] for j in sorted(o)] for o in out]
 
-    def _map(self, fn: Callable[[_PnPJob], PoseEstimate], jobs: list[_PnPJob]) -> list[PoseEstimate]:
-        if self.pnp_threads == 1 or len(jobs) < 2:
-            return [fn(job) for job in jobs]
+    def _start_pnp(self, jobs: list[_PnPJob]) -> list[_PnPJob | Future[PoseEstimate]]:
+        """With ``pnp_threads`` > 1, the jobs submitted to the PnP thread pool (their futures); else the jobs, solved
+        one by one in this thread after the last network call."""
+        if self.pnp_threads == 1:
+            return list(jobs)
         if self._pool is None:
             self._pool = ThreadPoolExecutor(self.pnp_threads, thread_name_prefix="hccepose-pnp")
-        return list(self._pool.map(fn, jobs))
+        return [self._pool.submit(self._pnp_stage, job) for job in jobs]
 
     def probabilities(self, net: ObjectNetwork, crops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """uint8 crops [B, S, S, 3] -> (mask probability [B, h, w], code probabilities [B, 2, h, w, C]) with the
         estimator's runtime, float32 numpy."""
         if isinstance(net.model, OnnxPoseNetwork):
             return net.model(crops)
+        import torch
+
+        from hccepose.core.images import normalise_images
+        from hccepose.model.decode import output_probabilities
+
         with torch.inference_mode():
             out = net.model(normalise_images(torch.from_numpy(crops).to(self.device), channels_last=True))
             return output_probabilities(out, codec.code_channels(net.scheme, net.levels))

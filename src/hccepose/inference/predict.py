@@ -24,7 +24,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from hccepose.bop import (
@@ -43,11 +42,12 @@ from hccepose.config import InferenceSettings, to_dict
 from hccepose.core.io import atomic_write_json, atomic_write_text, check_plain_name, prepare_output_folder
 from hccepose.core.threads import ThreadGovernor, parse_threads
 from hccepose.detect.boxes import BoxDetection, DetectionFile, DetectionSource, GTBoxes
-from hccepose.detect.checkpoint import checkpoint_path
-from hccepose.detect.export import load_detector
 from hccepose.detect.files import select_for_targets
-from hccepose.detect.predictor import keep_top_k_per_object
 from hccepose.inference.estimator import STAGES, BoxDetector, Estimator, PoseEstimate
+from hccepose.inference.runtime import torch_loaded
+
+# torch is imported by what needs it (a checkpoint, the detector): exported .onnx networks with GT boxes or a
+# detection file run without it
 
 log = logging.getLogger(__name__)
 
@@ -160,6 +160,8 @@ class _DetectorBoxes:
         self.name = detector.name
 
     def detections(self, scene_id: int, im_id: int, image: np.ndarray | None = None) -> list[BoxDetection]:
+        from hccepose.detect.predictor import keep_top_k_per_object
+
         dets = [d for d in self.detector.detect(image) if d.obj_id in self.obj_ids and d.score >= self.min_score]
         return keep_top_k_per_object(dets, self.top_k)
 
@@ -238,10 +240,11 @@ def predict_split(
     or ``detector`` (a detector run folder / checkpoint / object, run here on each image; with none of the three,
     a given ``estimator``'s own detector). ``min_score`` / ``top_k`` (per object and image) filter detector and file
     boxes (the detector's default floor is 0.05, a file's 0), then the BOP19 selection of the targets file.
-    ``settings`` / ``strategy``: the Estimator's (when it is built here). ``threads``: a fixed CPU thread count, or
-    ``"auto"``: the thread governor (:mod:`hccepose.core.threads`) keeps the faster of torch's count and one thread
-    from image to image. ``runtime`` / ``pnp_threads``: the Estimator's (when it is built here). ``depth``: the
-    RGB-D path (see the module docstring); an image whose depth cannot be read keeps its RGB poses (logged)."""
+    ``settings`` / ``strategy``: the Estimator's (when it is built here). ``threads``: a fixed CPU thread count
+    (torch's and onnxruntime's), or ``"auto"``: the thread governor (:mod:`hccepose.core.threads`) keeps the faster
+    of torch's count and one thread from image to image. ``runtime`` / ``pnp_threads``: the Estimator's (when it is
+    built here). ``depth``: the RGB-D path (see the module docstring); an image whose depth cannot be read keeps its
+    RGB poses (logged)."""
     if estimator is not None and detector is None and detections is None and not gt_boxes:
         detector = estimator.detector
     checkpoints = expand_checkpoints(checkpoints)
@@ -262,13 +265,17 @@ def predict_split(
     csv_name = results_filename(method, dataset_name, bop_split.split, bop_split.split_type)  # checks --method
     detector_meta: dict = {}
     if isinstance(detector, (str, Path)):
+        from hccepose.detect.checkpoint import checkpoint_path
+        from hccepose.detect.export import load_detector
+
         detector_meta = {"detector_checkpoint": str(checkpoint_path(detector))}
         detector = load_detector(detector, device=device, min_score=0.05 if min_score is None else min_score,
                                  top_k=top_k)  # a run folder, detector.pt, or an exported .onnx
     if estimator is None:
         overrides = {} if strategy is None else {"strategy": strategy}
         estimator = Estimator.from_checkpoints(checkpoints, device=device, settings=settings, detector=detector,
-                                               runtime=runtime, pnp_threads=pnp_threads, **overrides)
+                                               runtime=runtime, pnp_threads=pnp_threads,
+                                               runtime_threads=parse_threads(threads), **overrides)
     elif detector is not None and detector is not estimator.detector:
         estimator.set_detector(detector)  # the same object-overlap check
     obj_ids = estimator.obj_ids
@@ -288,7 +295,7 @@ def predict_split(
     if max_images is not None:
         images = images[:max_images]
     writer = PredictionWriter(Path(out_dir), save_coords=save_coords, csv_name=csv_name)
-    governor = ThreadGovernor(fixed=parse_threads(threads), cores=torch.get_num_threads())
+    governor = _torch_governor(threads)
     failed = empty = 0
     depth_fallbacks = 0
     for scene_id, im_id in tqdm(images, desc="predict", unit="img", disable=not progress):
@@ -317,7 +324,8 @@ def predict_split(
                 est.depth_fallback = depth_error
             depth_fallbacks += depth and est.modality != "rgbd"
         writer.add_image(scene_id, im_id, K, estimates, time.perf_counter() - start, detect_ms)
-        governor.step_done()
+        if governor is not None:
+            governor.step_done()
     if empty:
         log.warning("%d of %d images had no detections (%s): no estimates for them", empty, len(images) - failed,
                     source.name)
@@ -329,7 +337,7 @@ def predict_split(
             "device": device, "runtime": estimator.runtime, "strategy": estimator.strategy,
             "settings": to_dict(estimator.settings), "obj_ids": obj_ids,
             "scheme": {o: n.scheme for o, n in estimator.networks.items()},
-            "levels": {o: n.levels for o, n in estimator.networks.items()}, "torch_threads": torch.get_num_threads(),
+            "levels": {o: n.levels for o, n in estimator.networks.items()}, "torch_threads": _torch_threads(),
             "modality": "rgbd" if depth else "rgb"}
     if depth:
         meta["depth_fallbacks"] = depth_fallbacks
@@ -337,6 +345,25 @@ def predict_split(
             log.warning("%d estimates kept their RGB pose (their depth could not be used; estimates.jsonl's "
                         "depth_fallback says why)", depth_fallbacks)
     return writer.finish(csv_name, meta, failed)
+
+
+def _torch_governor(threads: str | int | None) -> ThreadGovernor | None:
+    """The governor of torch's threads (``threads``: see :func:`predict_split`); None when this process runs no
+    torch (exported networks: their onnxruntime sessions keep the count they were opened with)."""
+    fixed = parse_threads(threads)
+    if not torch_loaded():
+        return None
+    import torch
+
+    return ThreadGovernor(fixed=fixed, cores=torch.get_num_threads())
+
+
+def _torch_threads() -> int | None:
+    if not torch_loaded():
+        return None
+    import torch
+
+    return torch.get_num_threads()
 
 
 def _read_depth(scene, im_id: int, image_shape: tuple[int, int]) -> tuple[np.ndarray | None, str]:

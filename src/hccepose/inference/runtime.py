@@ -8,6 +8,8 @@ onnxruntime, with the metadata that decoding its output needs. This module impor
 from __future__ import annotations
 
 import json
+import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +17,7 @@ import numpy as np
 
 from hccepose.core.model_info import ModelInfo
 from hccepose.core.onnxrt import open_session
+from hccepose.core.threads import usable_cores
 
 #: the metadata key and format tag of hccepose's exported files (the same strings as hccepose.model.export,
 #: repeated here so that this path needs no torch; tests/test_export.py checks they agree)
@@ -23,6 +26,20 @@ POSE_FORMAT = "hccepose-onnx"
 READ_VERSIONS = (1,)
 _REQUIRED = ("obj_id", "model_info", "scheme", "levels", "decode_levels", "crop_scale", "input_size", "output_size")
 RUNTIMES = ("torch", "onnxruntime")
+
+
+def torch_loaded() -> bool:
+    """Whether this process has imported torch (a torch network, the torch detector or training runs in it)."""
+    return "torch" in sys.modules
+
+
+def default_threads() -> int:
+    """onnxruntime's intra-op threads when none are asked for: torch's count when torch is loaded (``--threads``
+    and ``OMP_NUM_THREADS`` set it), else ``OMP_NUM_THREADS`` or the cores this process may use."""
+    if torch_loaded():
+        return int(sys.modules["torch"].get_num_threads())
+    env = os.environ.get("OMP_NUM_THREADS", "")
+    return int(env) if env.isdigit() and int(env) > 0 else usable_cores()
 
 
 def check_runtime(runtime: str) -> str:

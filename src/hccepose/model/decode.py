@@ -16,13 +16,17 @@ coordinates within the codec's quantisation.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from hccepose.core import codec
 from hccepose.core.model_info import ModelInfo
-from hccepose.model.network import split_output
+
+if TYPE_CHECKING:
+    import torch
+
+# torch is imported by the functions that take logits: decode_codes (numpy) serves the onnxruntime path without it
 
 
 @dataclass(eq=False)
@@ -45,13 +49,17 @@ class DecodedOutput:
         return codes.reshape(-1, *codes.shape[2:])
 
 
-@torch.no_grad()
 def output_probabilities(output: torch.Tensor, channels_per_surface: int) -> tuple[np.ndarray, np.ndarray]:
     """Logits [B, 1 + 2C, h, w] (any device, any float dtype) -> (mask probability [B, h, w], code
     probabilities [B, 2, h, w, C] for (front, back)), float32 numpy on the CPU."""
-    mask_logit, front, back = split_output(output.float(), channels_per_surface)
-    mask_prob = torch.sigmoid(mask_logit[:, 0]).cpu().numpy()
-    codes = torch.sigmoid(torch.stack([front, back], 1)).permute(0, 1, 3, 4, 2).cpu().numpy()
+    import torch
+
+    from hccepose.model.network import split_output
+
+    with torch.no_grad():
+        mask_logit, front, back = split_output(output.float(), channels_per_surface)
+        mask_prob = torch.sigmoid(mask_logit[:, 0]).cpu().numpy()
+        codes = torch.sigmoid(torch.stack([front, back], 1)).permute(0, 1, 3, 4, 2).cpu().numpy()
     return mask_prob, codes
 
 
