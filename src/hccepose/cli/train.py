@@ -1,6 +1,7 @@
 """``hccepose train``: train one network for one object on a BOP-format dataset, or with ``--obj-ids all|1,5,8``
 one per object into ``--out RUNS/obj_XXXXXX`` (:mod:`hccepose.train.objects`: sequential on a CPU or one GPU,
-one process per GPU when several are visible, resumable per object, ``RUNS/summary.json``).
+one process per GPU when several are visible, resumable per object, ``RUNS/summary.json``), or with
+``--obj-ids ... --shared`` one network for all of them into ``--out RUN`` (:mod:`hccepose.train.shared`).
 
 Settings come from the defaults of :class:`hccepose.config.TrainConfig`, then ``--recipe NAME`` (``cpu``: the
 demo's laptop settings), then ``--config FILE`` (YAML/TOML/JSON, sectioned or flat), then the command-line
@@ -15,12 +16,20 @@ import json
 import logging
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hccepose import config
 from hccepose.bop.models_info import load_models_info
 from hccepose.cli._args import check_device
 from hccepose.config import ConfigError, TrainConfig, read_mapping
 from hccepose.core.io import check_plain_name
+
+if TYPE_CHECKING:
+    from hccepose.train.loop import TrainResult
+
+#: hccepose.model.shared.CONDITIONINGS and its default, restated so that the CLI loads without torch (a test pins them)
+CONDITIONINGS = ("heads", "film")
+DEFAULT_CONDITIONING = "heads"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--obj-ids", metavar="all|ID,ID,...",
                         help="train one network per object (every object of models_info.json, or the listed "
                              "ids) into --out/obj_XXXXXX, with a summary in --out/summary.json; replaces --obj-id")
+    parser.add_argument("--shared", nargs="?", const=DEFAULT_CONDITIONING, choices=CONDITIONINGS, metavar="HOW",
+                        help="with --obj-ids: ONE network for all the listed objects into --out (per-object output "
+                             "heads on one trunk, or 'film': an object-conditioned decoder) [heads]")
     config.add_arguments(parser, TrainConfig)
 
 
@@ -86,19 +98,43 @@ def run_objects(args: argparse.Namespace, cfg: TrainConfig) -> int:
     return 0 if summary["finished"] else 1
 
 
+def run_shared(args: argparse.Namespace, cfg: TrainConfig) -> int:
+    """``--obj-ids ... --shared``: one network for the listed objects in ``--out`` (DDP under torchrun)."""
+    from hccepose.train.objects import parse_obj_ids
+    from hccepose.train.shared import train_shared
+
+    if getattr(args, "obj_id", None) is not None:
+        raise ValueError("give either --obj-id (one object) or --obj-ids with --shared (several), not both")
+    info_path = Path(cfg.data.dataset) / "models" / "models_info.json"
+    if not info_path.is_file():
+        raise FileNotFoundError(f"--obj-ids: {info_path} not found (it lists the dataset's objects)")
+    obj_ids = parse_obj_ids(args.obj_ids, list(load_models_info(info_path)))
+    check_args(dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, obj_id=obj_ids[0])))
+    return _report(train_shared(cfg, obj_ids, args.shared, resume=bool(args.resume)),
+                   {"obj_ids": obj_ids, "shared": args.shared})
+
+
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     cfg = config_from_args(args)  # ConfigError is a ValueError: the CLI's one error path reports it
+    if getattr(args, "shared", None) and not getattr(args, "obj_ids", None):
+        raise ValueError("--shared trains one network for several objects: give them with --obj-ids all|1,2,3")
+    if getattr(args, "shared", None):
+        return run_shared(args, cfg)
     if getattr(args, "obj_ids", None):
         return run_objects(args, cfg)
     check_args(cfg)
     from hccepose.train.loop import train
 
-    result = train(cfg, resume=bool(args.resume))
+    return _report(train(cfg, resume=bool(args.resume)))
+
+
+def _report(result: TrainResult, extra: dict | None = None) -> int:
+    """Print a run's one-line JSON summary (rank 0); 0 when it completed or reached its time budget."""
     summary = {"run_dir": str(result.run_dir), "status": result.status, "steps": result.steps,
                "final_loss": result.final_loss, "best_score": result.best_score,
                "last": str(result.last_checkpoint), "best": str(result.best_checkpoint) if result.best_checkpoint
-               else None, "seconds": round(result.seconds, 1), "skipped_steps": result.skipped_steps}
+               else None, "seconds": round(result.seconds, 1), "skipped_steps": result.skipped_steps, **(extra or {})}
     if int(os.environ.get("RANK", "0")) == 0:
         print(json.dumps(summary))
     return 0 if result.status in ("completed", "time_budget") else 1

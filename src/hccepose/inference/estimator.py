@@ -1,6 +1,8 @@
-"""The Estimator: image + K + 2D detections -> 6D poses, one network per object.
+"""The Estimator: image + K + 2D detections -> 6D poses, one network per object (or one shared network for the
+objects of a ``train --shared`` checkpoint).
 
-Per object, all detections of one image go through its network as one batch:
+Per object, all detections of one image go through its network as one batch (the objects of a shared network: all
+their detections in one batch, one forward pass, each crop with its object's index):
 
     box --(1.5x square, core.geometry.square_crop)--> CropBox
         --core.crops.warp_image--> input crop (S x S) --network--> mask logit + front/back code logits at S/2
@@ -52,6 +54,7 @@ if TYPE_CHECKING:
     import torch
 
     from hccepose.mesh import Mesh
+    from hccepose.model.checkpoint import SharedCheckpoint
 
 # torch (and torchvision) are imported where a torch network is built or run: an Estimator of exported .onnx
 # files runs without them (benchmarks/cold_start.py measures the import time this saves)
@@ -106,6 +109,7 @@ class ObjectNetwork:
     output_size: int
     crop_scale: float = 1.5
     decode_levels: int | None = None  # decode from the first levels only (chosen at the end of training)
+    head: int | None = None  # the object's index in a shared network (``model``: the one SharedCodeNetwork)
 
     @classmethod
     def from_onnx(cls, model: OnnxPoseNetwork) -> ObjectNetwork:
@@ -122,9 +126,14 @@ class ObjectNetwork:
 
         record = pose_record(self.obj_id, self.info, self.scheme, self.levels, self.decode_levels, self.crop_scale,
                              self.input_size, self.output_size, source=f"in-memory export of object {self.obj_id}")
-        data = pose_onnx_bytes(self.model, self.input_size, codec.code_channels(self.scheme, self.levels), record)
+        module = self.model
+        if self.head is not None:  # one object of a shared network, exported on its own
+            from hccepose.model.shared import ObjectView
+
+            module = ObjectView(self.model, self.head)
+        data = pose_onnx_bytes(module, self.input_size, codec.code_channels(self.scheme, self.levels), record)
         onnx_model = OnnxPoseNetwork(data, threads=threads, device=device, name=record["source"])
-        return dataclasses.replace(self, model=onnx_model)
+        return dataclasses.replace(self, model=onnx_model, head=None)
 
 
 @dataclass(eq=False)
@@ -261,9 +270,12 @@ class Estimator:
                                      f"onnxruntime), not {runtime!r}")
                 networks.append(ObjectNetwork.from_onnx(OnnxPoseNetwork(path, threads=threads, device=device)))
                 continue
-            from hccepose.model.checkpoint import build_model, load_checkpoint
+            from hccepose.model.checkpoint import SharedCheckpoint, build_model, load_any_checkpoint
 
-            ckpt = load_checkpoint(resolve_checkpoint(path))
+            ckpt = load_any_checkpoint(resolve_checkpoint(path))
+            if isinstance(ckpt, SharedCheckpoint):
+                networks.extend(shared_networks(ckpt))
+                continue
             networks.append(ObjectNetwork(
                 obj_id=ckpt.obj_id, model=build_model(ckpt, "cpu"), info=ckpt.info, scheme=ckpt.scheme,
                 levels=ckpt.levels, input_size=ckpt.input_size, output_size=ckpt.output_size,
@@ -314,20 +326,22 @@ class Estimator:
         depth_list = [None if d is None else check_depth(d, im.shape[:2], f"depth of image {i}")
                       for i, (im, d) in enumerate(zip(images, depth_list))]
         dets = [self.detect(im) if d is None else list(d) for im, d in zip(images, given)]
-        groups: dict[int, list[tuple[int, int]]] = defaultdict(list)
+        groups: dict[tuple[str, int], list[tuple[int, int]]] = defaultdict(list)  # per network module
         for i, image_dets in enumerate(dets):
             for j, det in enumerate(image_dets):
                 if det.obj_id in self.networks:
-                    groups[det.obj_id].append((i, j))
+                    net = self.networks[det.obj_id]
+                    groups[("object", det.obj_id) if net.head is None else ("shared", id(net.model))].append((i, j))
         if any(d is not None for d in depth_list):
-            for obj_id in groups:
+            for obj_id in {dets[i][j].obj_id for items in groups.values() for i, j in items}:
                 self.surface(obj_id)  # built here, not by the PnP threads
         jobs: list[_PnPJob] = []
         pending: list[_PnPJob | Future[PoseEstimate]] = []
-        for obj_id, items in groups.items():
+        for items in groups.values():
             for start in range(0, len(items), self.max_batch):
                 chunk = items[start:start + self.max_batch]
-                ready = self._network_stage(self.networks[obj_id], images, Ks, dets, chunk, image_mask, depth_list)
+                net = self.networks[dets[chunk[0][0]][chunk[0][1]].obj_id]
+                ready = self._network_stage(net, images, Ks, dets, chunk, image_mask, depth_list)
                 jobs.extend(ready)
                 pending.extend(self._start_pnp(ready))  # with PnP threads: solved while the next network call runs
         out: list[dict[int, PoseEstimate]] = [{} for _ in images]
@@ -344,9 +358,11 @@ class Estimator:
             self._pool = ThreadPoolExecutor(self.pnp_threads, thread_name_prefix="hccepose-pnp")
         return [self._pool.submit(self._pnp_stage, job) for job in jobs]
 
-    def probabilities(self, net: ObjectNetwork, crops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def probabilities(self, net: ObjectNetwork, crops: np.ndarray, heads: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
         """uint8 crops [B, S, S, 3] -> (mask probability [B, h, w], code probabilities [B, 2, h, w, C]) with the
-        estimator's runtime, float32 numpy."""
+        estimator's runtime, float32 numpy. ``heads``: for a shared network, each crop's object index [B]
+        (default: all ``net.head``)."""
         if isinstance(net.model, OnnxPoseNetwork):
             return net.model(crops)
         import torch
@@ -355,28 +371,45 @@ class Estimator:
         from hccepose.model.decode import output_probabilities
 
         with torch.inference_mode():
-            out = net.model(normalise_images(torch.from_numpy(crops).to(self.device), channels_last=True))
+            x = normalise_images(torch.from_numpy(crops).to(self.device), channels_last=True)
+            if net.head is None:
+                out = net.model(x)
+            else:
+                index = np.full(len(crops), net.head) if heads is None else np.asarray(heads)
+                out = net.model(x, torch.from_numpy(index.astype(np.int64)).to(self.device))
             return output_probabilities(out, codec.code_channels(net.scheme, net.levels))
 
     def _network_stage(self, net: ObjectNetwork, images: list[np.ndarray], Ks: list[np.ndarray],
                        dets: list[list[BoxDetection]], items: list[tuple[int, int]], image_mask: bool,
                        depths: list[np.ndarray | None] | None = None) -> list[_PnPJob]:
-        """Crop, network and decode of ``items`` ((image, detection) index pairs of one object)."""
+        """Crop, network and decode of ``items`` ((image, detection) index pairs of one object, or of the objects of
+        one shared network: then one forward pass for all of them, each decoded with its own object's box)."""
         t0 = time.perf_counter()
-        crops = [square_crop(dets[i][j].bbox, scale=net.crop_scale) for i, j in items]
-        batch = np.stack([warp_image(images[i], c, net.input_size) for (i, _), c in zip(items, crops)])
+        nets = [self.networks[dets[i][j].obj_id] for i, j in items]
+        crops = [square_crop(dets[i][j].bbox, scale=n.crop_scale) for (i, j), n in zip(items, nets)]
+        batch = np.stack([warp_image(images[i], c, n.input_size) for (i, _), c, n in zip(items, crops, nets)])
         t1 = time.perf_counter()
-        mask_prob, codes = self.probabilities(net, batch)
+        heads = None if net.head is None else np.array([n.head for n in nets])
+        mask_prob, codes = self.probabilities(net, batch, heads)
         t2 = time.perf_counter()
-        xyz = decode_codes(codes, net.scheme, net.levels, net.info, net.decode_levels, dtype=np.float32)
-        dec = DecodedOutput(mask_prob=mask_prob, mask=mask_prob >= self.mask_threshold, codes=codes,
-                            front_xyz=xyz[:, 0], back_xyz=xyz[:, 1])
+        obj_ids = np.array([n.obj_id for n in nets])
+        decoded: dict[int, tuple[DecodedOutput, np.ndarray]] = {}
+        for obj_id in dict.fromkeys(obj_ids.tolist()):  # each object's crops with its box and decode levels
+            o = self.networks[obj_id]
+            sel = np.flatnonzero(obj_ids == obj_id)
+            m, c = (mask_prob, codes) if len(sel) == len(items) else (mask_prob[sel], codes[sel])
+            xyz = decode_codes(c, o.scheme, o.levels, o.info, o.decode_levels, dtype=np.float32)
+            position = np.empty(len(items), dtype=int)
+            position[sel] = np.arange(len(sel))
+            decoded[obj_id] = (DecodedOutput(mask_prob=m, mask=m >= self.mask_threshold, codes=c, front_xyz=xyz[:, 0],
+                                             back_xyz=xyz[:, 1]), position)
         t3 = time.perf_counter()
         n = len(items)
         shared = {"crop": (t1 - t0) * 1e3 / n, "network": (t2 - t1) * 1e3 / n, "decode": (t3 - t2) * 1e3 / n}
-        return [_PnPJob(i, j, net, dets[i][j], crop, Ks[i], images[i].shape[:2] if image_mask else None, dec, b,
-                        shared, None if depths is None else depths[i])
-                for b, ((i, j), crop) in enumerate(zip(items, crops))]
+        return [_PnPJob(i, j, o, dets[i][j], crop, Ks[i], images[i].shape[:2] if image_mask else None,
+                        decoded[o.obj_id][0], int(decoded[o.obj_id][1][b]), shared,
+                        None if depths is None else depths[i])
+                for b, ((i, j), crop, o) in enumerate(zip(items, crops, nets))]
 
     def surface(self, obj_id: int) -> ModelSurface | None:
         """The surface samples ICP aligns for ``obj_id`` (from ``models``, built once), None without its mesh."""
@@ -443,6 +476,17 @@ class _PnPJob:
     batch_index: int
     shared_ms: dict[str, float]
     depth: np.ndarray | None = None
+
+
+def shared_networks(ckpt: SharedCheckpoint) -> list[ObjectNetwork]:
+    """One ObjectNetwork per object of a shared checkpoint, all holding the same network module (built once)."""
+    from hccepose.model.checkpoint import build_shared_model
+
+    model = build_shared_model(ckpt, "cpu")
+    return [ObjectNetwork(obj_id=obj_id, model=model, info=ckpt.infos[obj_id], scheme=ckpt.scheme, levels=ckpt.levels,
+                          input_size=ckpt.input_size, output_size=ckpt.output_size, crop_scale=ckpt.crop_scale,
+                          decode_levels=ckpt.decode_levels.get(obj_id), head=k)
+            for k, obj_id in enumerate(ckpt.obj_ids)]
 
 
 def resolve_checkpoint(path: str | Path) -> Path:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -288,17 +289,33 @@ class CodeNetwork(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x [B, 3, S, S] (S a multiple of the output stride) -> logits [B, 1 + 2C, S/2, S/2]."""
+        return self.head(self.features(x))
+
+    def features(self, x: torch.Tensor, film: Sequence[tuple[torch.Tensor, torch.Tensor]] | None = None
+                 ) -> torch.Tensor:
+        """x [B, 3, S, S] -> the decoder's features [B, decoder_channels, S/2, S/2] (what the 1x1 head reads).
+
+        ``film``: three per-sample (scale, shift) pairs [B, c] applied as ``y * scale + shift`` after the ASPP
+        (c = aspp_channels) and after each decoder stage (c = decoder_channels): how
+        :class:`hccepose.model.shared.SharedCodeNetwork` conditions the decoder on the object."""
         os_ = self.cfg.output_stride
         if x.dim() != 4 or x.shape[1] != 3 or x.shape[2] % os_ or x.shape[3] % os_:
             raise ValueError(f"network input must be [B, 3, H, W] with H, W multiples of {os_}, "
                              f"got {tuple(x.shape)}")
         s2, s4, s8 = self.trunk(x)
-        y = self.aspp(s8)
+        y = _modulate(self.aspp(s8), film, 0)
         y = F.interpolate(y, size=s4.shape[2:], mode="bilinear", align_corners=False)
-        y = self.up4(torch.cat([y, s4], dim=1))
+        y = _modulate(self.up4(torch.cat([y, s4], dim=1)), film, 1)
         y = F.interpolate(y, size=s2.shape[2:], mode="bilinear", align_corners=False)
-        y = self.up2(torch.cat([y, s2], dim=1))
-        return self.head(y)
+        return _modulate(self.up2(torch.cat([y, s2], dim=1)), film, 2)
+
+
+def _modulate(y: torch.Tensor, film: Sequence[tuple[torch.Tensor, torch.Tensor]] | None, k: int) -> torch.Tensor:
+    """``y * scale + shift`` with the k-th (scale, shift) pair of ``film`` ([B, c] each), or y without one."""
+    if film is None:
+        return y
+    scale, shift = film[k]
+    return y * scale[:, :, None, None] + shift[:, :, None, None]
 
 
 def load_pretrained(trunk: nn.Module, path: str | Path) -> tuple[list[str], list[str]]:

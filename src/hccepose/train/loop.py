@@ -26,7 +26,7 @@ from __future__ import annotations
 import logging
 import time
 import warnings
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -130,9 +130,10 @@ def train_step(run: Run, batch: dict, nan_steps: set[int]) -> dict[str, float]:
     cfg = run.cfg
     # BatchNorm running stats and the loss histogram change in forward: keep them to undo a skipped step
     saved = [b.detach().clone() for b in run.state_buffers]
+    objects = (batch["object_index"],) if "object_index" in batch else ()  # a shared network's crops (train.shared)
     with autocast_context(run.device, run.use_amp):
-        out = run.ddp(batch["image"].contiguous(memory_format=run.memory_format))
-    loss, stats = run.loss_fn(out.float(), batch["mask"], batch["front_codes"], batch["back_codes"])
+        out = run.ddp(batch["image"].contiguous(memory_format=run.memory_format), *objects)
+    loss, stats = run.loss_fn(out.float(), batch["mask"], batch["front_codes"], batch["back_codes"], *objects)
     if run.step in nan_steps:
         loss = loss * float("nan")
     finite = all_true(bool(torch.isfinite(loss.detach()).item()), run.ctx, run.device)
@@ -192,8 +193,11 @@ def validate(run: Run, logger: MetricsLogger) -> None:
     barrier(run.ctx)
 
 
-def _after_step(run: Run, stats: dict[str, float], logger: MetricsLogger, bar: ProgressBar, start_step: int) -> None:
-    """Progress bar, train log line, validation and the periodic last.pt after step ``run.step``."""
+def _after_step(run: Run, stats: dict[str, float], logger: MetricsLogger, bar: ProgressBar, start_step: int,
+                validate_fn: Callable[..., None] = validate,
+                save_fn: Callable[..., Path] = save_run_checkpoint) -> None:
+    """Progress bar, train log line, validation and the periodic last.pt after step ``run.step`` (``validate_fn``
+    / ``save_fn``: how the run validates and checkpoints; a shared network's differ, :mod:`.shared`)."""
     cfg, step = run.cfg, run.step
     total = None
     if cfg.optim.minutes is not None and step % cfg.run.log_interval == 0:
@@ -202,16 +206,18 @@ def _after_step(run: Run, stats: dict[str, float], logger: MetricsLogger, bar: P
     if step % cfg.run.log_interval == 0 or step == cfg.optim.iterations:
         _log_train(run, stats, logger)
     if run.val_ds is not None and (step % cfg.validation.val_interval == 0 or step == cfg.optim.iterations):
-        validate(run, logger)
+        validate_fn(run, logger)
     if step % cfg.run.checkpoint_interval == 0 and step < cfg.optim.iterations:
-        save_run_checkpoint(run, run.last_path)
+        save_fn(run, run.last_path)
 
 
-def _steps(run: Run, loader: DataLoader, nan_steps: set[int], logger: MetricsLogger) -> None:
-    """The step loop: until ``iterations``, the time budget, or divergence."""
+def _steps(run: Run, loader: DataLoader, nan_steps: set[int], logger: MetricsLogger,
+           validate_fn: Callable[..., None] = validate, save_fn: Callable[..., Path] = save_run_checkpoint,
+           label: str | None = None) -> None:
+    """The step loop: until ``iterations``, the time budget, or divergence (``label``: the progress bar's)."""
     cfg = run.cfg
     main, bar_on = run.ctx.main, cfg.run.progress
-    bar = ProgressBar(main and bar_on, cfg.optim.iterations, run.step, f"train obj {cfg.data.obj_id}",
+    bar = ProgressBar(main and bar_on, cfg.optim.iterations, run.step, label or f"train obj {cfg.data.obj_id}",
                       log_seconds=PROGRESS_LOG_SECONDS if main and not bar_on else None)
     it: Iterator[dict] = iter(loader)
     start_step = run.step
@@ -226,7 +232,7 @@ def _steps(run: Run, loader: DataLoader, nan_steps: set[int], logger: MetricsLog
             run.threads.step_done()
             if run.status == "diverged":
                 break
-            _after_step(run, stats, logger, bar, start_step)
+            _after_step(run, stats, logger, bar, start_step, validate_fn, save_fn)
     finally:
         bar.close()
         del it
