@@ -3,7 +3,7 @@
 For each usable mask pixel p with front point q_f and back point q_b, the pixel's 3D points are the back point,
 ``n`` interior points and the front point::
 
-    d_bar = mean nearest-neighbour distance over all predicted front and back points (cKDTree, k=2)
+    d_bar = mean nearest-neighbour distance over all predicted front and back points
     n     = min(floor(|q_f - q_b| / d_bar), MAX_INTERIOR)
     a     = k / (n + 1), k = 0 .. n + 1;   point_k = q_f a + q_b (1 - a)
 
@@ -22,8 +22,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
-from scipy.spatial import cKDTree
 
 STRATEGIES = ("f", "b", "bf", "bfu")
 
@@ -88,20 +88,70 @@ def as_rng(rng) -> np.random.Generator:
     return np.random.default_rng(0 if rng is None else rng)
 
 
+@numba.njit(cache=True, nogil=True)
+def _widest_axis(points) -> int:
+    """The coordinate axis along which the points (N, 3) spread the most."""
+    axis, widest = 0, -1.0
+    for a in range(3):
+        lo, hi = points[0, a], points[0, a]
+        for i in range(points.shape[0]):
+            lo, hi = min(lo, points[i, a]), max(hi, points[i, a])
+        if hi - lo > widest:
+            axis, widest = a, hi - lo
+    return axis
+
+
+@numba.njit(cache=True, nogil=True)
+def _nn_distances(points, axis, order, queries, out):
+    """Distance from each point ``points[queries[q]]`` to its nearest other point of ``points`` (N, 3), exact:
+    with ``order`` the points' order along ``axis``, a sweep runs from each query's place in that order outwards
+    both ways, each stopping once the gap along the axis alone reaches the best distance so far."""
+    n = points.shape[0]
+    pts = np.empty((n, 3))
+    position = np.empty(n, np.int64)
+    for r in range(n):
+        i = order[r]
+        position[i] = r
+        pts[r, 0], pts[r, 1], pts[r, 2] = points[i, axis], points[i, (axis + 1) % 3], points[i, (axis + 2) % 3]
+    for q in range(queries.shape[0]):
+        i = position[queries[q]]
+        x, y, z = pts[i, 0], pts[i, 1], pts[i, 2]
+        best = np.inf
+        for step in (1, -1):
+            j = i + step
+            while 0 <= j < n:
+                dx = pts[j, 0] - x
+                if dx * dx >= best:
+                    break
+                dy, dz = pts[j, 1] - y, pts[j, 2] - z
+                best = min(best, dx * dx + dy * dy + dz * dz)
+                j += step
+        out[q] = np.sqrt(best)
+
+
 def mean_nn_distance(points: np.ndarray, max_queries: int | None = DBAR_QUERIES, rng=None) -> float:
-    """Mean distance from each point to its nearest other point (cKDTree, k=2).
+    """Mean distance from each point to its nearest other point (exact nearest neighbours, :func:`_nn_distances`:
+    on a crop's predicted surfaces several times quicker than building a k-d tree).
 
     With ``max_queries`` set and more points than that, the mean is taken over a random subset of query points
-    (the tree holds all points)."""
-    points = np.asarray(points, dtype=np.float64)
-    if points.shape[0] < 2:
+    (their neighbours are sought among all points)."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    n = points.shape[0]
+    if n < 2:
         return float("nan")
-    tree = cKDTree(points, leafsize=32, balanced_tree=False, compact_nodes=False)  # quicker to build
-    queries = points
-    if max_queries is not None and points.shape[0] > max_queries:
-        queries = points[as_rng(rng).choice(points.shape[0], max_queries, replace=False)]
-    dist, _ = tree.query(queries, k=2)
-    return float(dist[:, 1].mean())
+    queries = np.arange(n)
+    if max_queries is not None and n > max_queries:
+        queries = as_rng(rng).choice(n, max_queries, replace=False)
+    axis = _widest_axis(points)
+    dist = np.empty(len(queries))
+    _nn_distances(points, axis, np.argsort(points[:, axis]), queries, dist)
+    return float(dist.mean())
+
+
+def _finite_rows(a: np.ndarray) -> np.ndarray:
+    """(N,) True where every entry of row i of a (N, C) is finite (a NaN or inf makes the row's sum NaN or inf;
+    no coordinate is near 1e308, where a sum of finite values would overflow)."""
+    return np.isfinite(a @ np.ones(a.shape[1]))
 
 
 def dense_correspondences(
@@ -119,15 +169,16 @@ def dense_correspondences(
         raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
     mask = np.asarray(mask, dtype=bool)
     flat = np.flatnonzero(mask)
-    front = np.asarray(front_xyz, dtype=np.float64).reshape(-1, 3)[flat]
-    back = np.asarray(back_xyz, dtype=np.float64).reshape(-1, 3)[flat]
-    uv = np.asarray(pixel_uv, dtype=np.float64).reshape(-1, 2)[flat]
-    ok = np.all(np.isfinite(uv), axis=1)
+    front = np.take(np.asarray(front_xyz, dtype=np.float64).reshape(-1, 3), flat, axis=0)
+    back = np.take(np.asarray(back_xyz, dtype=np.float64).reshape(-1, 3), flat, axis=0)
+    uv = np.take(np.asarray(pixel_uv, dtype=np.float64).reshape(-1, 2), flat, axis=0)
+    ok = _finite_rows(uv)
     if strategy in ("f", "bf", "bfu"):
-        ok &= np.all(np.isfinite(front), axis=1)
+        ok &= _finite_rows(front)
     if strategy in ("b", "bf", "bfu"):
-        ok &= np.all(np.isfinite(back), axis=1)
-    flat, front, back, uv = flat[ok], front[ok], back[ok], uv[ok]
+        ok &= _finite_rows(back)
+    if not ok.all():
+        flat, front, back, uv = flat[ok], front[ok], back[ok], uv[ok]
     n = flat.shape[0]
     d_bar = float("nan")
     if strategy == "f":

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from hccepose.pnp.correspondences import DenseCorrespondences, as_rng
@@ -32,6 +33,14 @@ class Hypotheses:
     pixel_index: np.ndarray
     object_points: np.ndarray
     image_points: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.rows.shape[0])
+
+    def batch(self, start: int, stop: int) -> Hypotheses:
+        """The minimal sets start..stop-1 (views of these arrays)."""
+        return Hypotheses(self.rows[start:stop], self.k[start:stop], self.pixel_index[start:stop],
+                          self.object_points[start:stop], self.image_points[start:stop])
 
 
 def _distinct_rows(n: int, iterations: int, m: int, rng: np.random.Generator) -> np.ndarray:
@@ -60,20 +69,39 @@ def sample_hypotheses(
     return Hypotheses(rows, k, corr.pixel_index[rows], obj, np.ascontiguousarray(corr.uv[rows]))
 
 
+@numba.njit(cache=True, nogil=True)
+def _smallest_angle_sine(p0, p1, p2) -> float:
+    """Sine of the smallest angle of the triangle p0 p1 p2 (2D or 3D points): twice its area over the product
+    of its two longest edges (0 for a degenerate one, NaN for NaN points)."""
+    dim = p0.shape[0]
+    e = np.empty((3, 3))
+    for d in range(3):
+        e[0, d] = p1[d] - p0[d] if d < dim else 0.0
+        e[1, d] = p2[d] - p1[d] if d < dim else 0.0
+        e[2, d] = p0[d] - p2[d] if d < dim else 0.0
+    c0 = e[0, 1] * e[1, 2] - e[0, 2] * e[1, 1]
+    c1 = e[0, 2] * e[1, 0] - e[0, 0] * e[1, 2]
+    c2 = e[0, 0] * e[1, 1] - e[0, 1] * e[1, 0]
+    cross = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    ln = np.empty(3)
+    for i in range(3):
+        ln[i] = np.sqrt(e[i, 0] * e[i, 0] + e[i, 1] * e[i, 1] + e[i, 2] * e[i, 2])
+    ln.sort()
+    den = ln[1] * ln[2]
+    return cross / den if den > 0.0 else 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _degenerate_kernel(obj, img, out):
+    for h in range(obj.shape[0]):
+        s3 = _smallest_angle_sine(obj[h, 0], obj[h, 1], obj[h, 2])
+        s2 = _smallest_angle_sine(img[h, 0], img[h, 1], img[h, 2])
+        out[h] = not (s3 >= _DEGENERATE_SIN and s2 >= _DEGENERATE_SIN)
+
+
 def degenerate(obj: np.ndarray, img: np.ndarray) -> np.ndarray:
-    """(H,) True where the first three points of a minimal set are (nearly) collinear in 3D or the image."""
-
-    def small_angle(p: np.ndarray) -> np.ndarray:
-        e = [p[:, 1] - p[:, 0], p[:, 2] - p[:, 1], p[:, 0] - p[:, 2]]
-        ln = np.stack([np.linalg.norm(x, axis=1) for x in e], axis=1)
-        if p.shape[2] == 2:
-            cross = np.abs(e[0][:, 0] * e[1][:, 1] - e[0][:, 1] * e[1][:, 0])
-        else:
-            cross = np.linalg.norm(np.cross(e[0], e[1]), axis=1)
-        # twice the area over the product of the two longest edges = sine of the smallest angle
-        ls = np.sort(ln, axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            s = cross / (ls[:, 1] * ls[:, 2])
-        return ~(s >= _DEGENERATE_SIN)
-
-    return small_angle(obj[:, :3]) | small_angle(img[:, :3])
+    """(H,) True where the first three points of a minimal set are (nearly) collinear in 3D or the image: the
+    sine of the smallest angle of their triangle is below ``_DEGENERATE_SIN`` (or NaN)."""
+    out = np.empty(obj.shape[0], np.bool_)
+    _degenerate_kernel(np.ascontiguousarray(obj, np.float64), np.ascontiguousarray(img, np.float64), out)
+    return out

@@ -17,15 +17,29 @@ MINIMAL_SOLVERS = ("grunert", "ap3p")
 
 
 @numba.njit(cache=True, nogil=True)
-def _frame(p0, p1, p2) -> np.ndarray:
-    """Orthonormal frame (columns) of a triangle: edge p0->p1, in-plane normal, plane normal."""
-    e1 = p1 - p0
-    e1 = e1 / np.sqrt(np.sum(e1 * e1))
-    n = np.cross(e1, p2 - p0)
-    n = n / np.sqrt(np.sum(n * n))
-    F = np.empty((3, 3))
-    F[:, 0], F[:, 1], F[:, 2] = e1, np.cross(n, e1), n
-    return F
+def _frame(p0, p1, p2, F) -> None:
+    """Orthonormal frame (columns of F) of a triangle: edge p0->p1, in-plane normal, plane normal."""
+    e0, e1, e2 = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
+    ln = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    e0, e1, e2 = e0 / ln, e1 / ln, e2 / ln
+    g0, g1, g2 = p2[0] - p0[0], p2[1] - p0[1], p2[2] - p0[2]
+    n0, n1, n2 = e1 * g2 - e2 * g1, e2 * g0 - e0 * g2, e0 * g1 - e1 * g0
+    ln = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    n0, n1, n2 = n0 / ln, n1 / ln, n2 / ln
+    F[0, 0], F[1, 0], F[2, 0] = e0, e1, e2
+    F[0, 1], F[1, 1], F[2, 1] = n1 * e2 - n2 * e1, n2 * e0 - n0 * e2, n0 * e1 - n1 * e0
+    F[0, 2], F[1, 2], F[2, 2] = n0, n1, n2
+
+
+@numba.njit(cache=True, nogil=True)
+def _dot(a, b) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@numba.njit(cache=True, nogil=True)
+def _dist2(a, b) -> float:
+    d0, d1, d2 = a[0] - b[0], a[1] - b[1], a[2] - b[2]
+    return d0 * d0 + d1 * d1 + d2 * d2
 
 
 @numba.njit(cache=True, nogil=True)
@@ -100,19 +114,21 @@ def _grunert_p3p(obj, img, K, Kinv, R_out, t_out, ok_out):
     f = np.empty((4, 3))
     roots = np.empty(4)
     J = np.zeros((3, 3))
+    Fw, Fc, C, R, t = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
     for h in range(obj.shape[0]):
         ok_out[h] = False
         for i in range(4):
             for r in range(3):
                 f[i, r] = Kinv[r, 0] * img[h, i, 0] + Kinv[r, 1] * img[h, i, 1] + Kinv[r, 2]
-            f[i] /= np.sqrt(np.sum(f[i] * f[i]))
+            ln = np.sqrt(_dot(f[i], f[i]))
+            f[i, 0], f[i, 1], f[i, 2] = f[i, 0] / ln, f[i, 1] / ln, f[i, 2] / ln
         P1, P2, P3 = obj[h, 0], obj[h, 1], obj[h, 2]
-        a2 = np.sum((P2 - P3) ** 2)
-        b2 = np.sum((P1 - P3) ** 2)
-        c2 = np.sum((P1 - P2) ** 2)
+        a2 = _dist2(P2, P3)
+        b2 = _dist2(P1, P3)
+        c2 = _dist2(P1, P2)
         if b2 <= 0.0:
             continue
-        ca, cb, cg = np.sum(f[1] * f[2]), np.sum(f[0] * f[2]), np.sum(f[0] * f[1])
+        ca, cb, cg = _dot(f[1], f[2]), _dot(f[0], f[2]), _dot(f[0], f[1])
         q = (a2 - c2) / b2
         p = (a2 + c2) / b2
         A4 = (q - 1) ** 2 - 4 * c2 / b2 * ca * ca
@@ -131,7 +147,7 @@ def _grunert_p3p(obj, img, K, Kinv, R_out, t_out, ok_out):
         if not (abs(A4) > 1e-10 * scale):
             continue
         nroots = _quartic_real_roots(A4, A3, A2, A1, A0, roots)
-        Fw = _frame(P1, P2, P3)
+        _frame(P1, P2, P3, Fw)
         best = np.inf
         for ri in range(nroots):
             v = roots[ri]
@@ -160,14 +176,19 @@ def _grunert_p3p(obj, img, K, Kinv, R_out, t_out, ok_out):
                 d2 = j00 * (r13 * j22 - j12 * r23) - r12 * (j10 * j22)
                 d3 = j00 * (j21 * -r13) - j01 * (j10 * r23) + r12 * (j10 * j21)
                 s1, s2, s3 = s1 - d1 / det, s2 - d2 / det, s3 - d3 / det
-            C1, C2, C3 = s1 * f[0], s2 * f[1], s3 * f[2]
-            R = _frame(C1, C2, C3) @ Fw.T
-            t = C1 - R @ P1
-            X = R @ obj[h, 3] + t
-            if X[2] <= 0.0:
+            for r in range(3):  # the camera points C_i = s_i f_i
+                C[0, r], C[1, r], C[2, r] = s1 * f[0, r], s2 * f[1, r], s3 * f[2, r]
+            _frame(C[0], C[1], C[2], Fc)
+            for r in range(3):  # R = Fc Fw^T, t = C_1 - R P_1
+                for c in range(3):
+                    R[r, c] = Fc[r, 0] * Fw[c, 0] + Fc[r, 1] * Fw[c, 1] + Fc[r, 2] * Fw[c, 2]
+                t[r] = C[0, r] - _dot(R[r], P1)
+            P4 = obj[h, 3]
+            X0, X1, X2 = _dot(R[0], P4) + t[0], _dot(R[1], P4) + t[1], _dot(R[2], P4) + t[2]
+            if not X2 > 0.0:
                 continue
-            du = (K[0, 0] * X[0] + K[0, 1] * X[1]) / X[2] + K[0, 2] - img[h, 3, 0]
-            dv = K[1, 1] * X[1] / X[2] + K[1, 2] - img[h, 3, 1]
+            du = (K[0, 0] * X0 + K[0, 1] * X1) / X2 + K[0, 2] - img[h, 3, 0]
+            dv = K[1, 1] * X1 / X2 + K[1, 2] - img[h, 3, 1]
             err = du * du + dv * dv
             if err < best and np.all(np.isfinite(R)) and np.all(np.isfinite(t)):
                 best = err

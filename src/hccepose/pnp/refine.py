@@ -165,6 +165,74 @@ def pixel_rays(K: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def _cholesky_solve6(A, b, out) -> bool:
+    """Solve the symmetric positive-definite 6 x 6 system A x = b into ``out``; False when A is not positive
+    definite (a rank-deficient problem)."""
+    L = np.zeros((6, 6))
+    for j in range(6):
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return False
+        L[j, j] = np.sqrt(s)
+        for i in range(j + 1, 6):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+    y = np.empty(6)
+    for i in range(6):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * y[k]
+        y[i] = s / L[i, i]
+    for i in range(5, -1, -1):
+        s = y[i]
+        for k in range(i + 1, 6):
+            s -= L[k, i] * out[k]
+        out[i] = s / L[i, i]
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _levenberg_marquardt(R, t, K, uv, rays, xyz, wts, object_error, iterations, tol):
+    """The Levenberg-Marquardt loop of :func:`refine_pose` (damping lam (diag(J^T J) + 1e-12), x10 / x0.1)."""
+    if object_error:
+        JtJ, Jtr, cost = _object_space_normal_equations(R, t, rays, xyz, wts)
+    else:
+        JtJ, Jtr, cost = _normal_equations(R, t, K, xyz, uv, wts)
+    lam = 1e-3
+    A = np.empty((6, 6))
+    step = np.empty(6)
+    for _ in range(iterations):
+        for a in range(6):
+            for b in range(6):
+                A[a, b] = JtJ[a, b]
+            A[a, a] += lam * (JtJ[a, a] + 1e-12)
+        if not _cholesky_solve6(A, Jtr, step):
+            break
+        dR = _rodrigues(-step[0], -step[1], -step[2])
+        R_new = dR @ R
+        t_new = dR @ t - step[3:]
+        if object_error:
+            JtJ_n, Jtr_n, cost_n = _object_space_normal_equations(R_new, t_new, rays, xyz, wts)
+        else:
+            JtJ_n, Jtr_n, cost_n = _normal_equations(R_new, t_new, K, xyz, uv, wts)
+        if cost_n <= cost:
+            converged = cost - cost_n <= tol * max(cost, 1e-300) or np.abs(step).max() < 1e-12
+            R, t, JtJ, Jtr, cost = R_new, t_new, JtJ_n, Jtr_n, cost_n
+            lam = max(lam / 10.0, 1e-9)
+            if converged:
+                break
+        else:
+            lam *= 10.0
+            if lam > 1e6:
+                break
+    return R, t
+
+
 def refine_pose(
     R: np.ndarray, t: np.ndarray, K: np.ndarray, xyz: np.ndarray, uv: np.ndarray, iterations: int = 10,
     error: str = "object", weights: np.ndarray | None = None, tol: float = 1e-12, rays: np.ndarray | None = None,
@@ -184,35 +252,12 @@ def refine_pose(
     R, t = np.array(R, dtype=np.float64), np.array(t, dtype=np.float64).ravel()
     xyz, uv = np.ascontiguousarray(xyz, np.float64), np.ascontiguousarray(uv, np.float64)
     wts = np.ones(len(xyz)) if weights is None else np.ascontiguousarray(weights, np.float64)
+    K = np.ascontiguousarray(K, np.float64)
     if error == "object":
         rays = pixel_rays(K, uv) if rays is None else np.ascontiguousarray(rays, np.float64)
-
-        def normal_equations(R, t):
-            return _object_space_normal_equations(R, t, rays, xyz, wts)
     else:
-        def normal_equations(R, t):
-            return _normal_equations(R, t, K, xyz, uv, wts)
-    JtJ, Jtr, cost = normal_equations(R, t)
-    lam = 1e-3
-    for _ in range(iterations):
-        A = JtJ + lam * np.diag(np.diag(JtJ) + 1e-12)
-        try:
-            step = -np.linalg.solve(A, Jtr)
-        except np.linalg.LinAlgError:
-            break
-        dR = _rodrigues(step[0], step[1], step[2])
-        R_new, t_new = dR @ R, dR @ t + step[3:]
-        JtJ_n, Jtr_n, cost_n = normal_equations(R_new, t_new)
-        if cost_n <= cost:
-            converged = cost - cost_n <= tol * max(cost, 1e-300) or np.abs(step).max() < 1e-12
-            R, t, JtJ, Jtr, cost = R_new, t_new, JtJ_n, Jtr_n, cost_n
-            lam = max(lam / 10.0, 1e-9)
-            if converged:
-                break
-        else:
-            lam *= 10.0
-            if lam > 1e6:
-                break
+        rays = np.empty((0, 3))
+    R, t = _levenberg_marquardt(R, t, K, uv, rays, xyz, wts, error == "object", int(iterations), float(tol))
     # re-orthonormalise (products of rotations drift by rounding only)
     u, _, vt = np.linalg.svd(R)
     return u @ vt, t

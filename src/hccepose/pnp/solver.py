@@ -13,10 +13,10 @@ and the full-image intrinsics K. The steps, one module each:
    front and back). ``scoring="marginal"`` (the default): the MSAC kernel summed over the thresholds
    ``threshold_px * TAU_LADDER`` (0.5x to 4x; on a random subset of 1,024 points), so the ranking does not
    rest on guessing the noise scale;
-   ``scoring="count"`` (the first round): the inlier count at ``threshold_px``. Hypotheses are drawn in batches
-   of ``BATCH`` and the search stops once, with the best hypothesis's inlier ratio w at ``threshold_px``, the
-   sets drawn so far would have held an all-inlier triple with probability ``stop_probability``
-   (n >= log(1 - p) / log(1 - w^3)).
+   ``scoring="count"`` (the first round): the inlier count at ``threshold_px``. Hypotheses are solved and
+   scored in batches of ``BATCH`` and the search stops once, with the best hypothesis's inlier ratio w at
+   ``threshold_px``, the sets drawn so far would have held an all-inlier triple with probability
+   ``stop_probability`` (n >= log(1 - p) / log(1 - w^3)).
 5. :mod:`~hccepose.pnp.refine`: Levenberg-Marquardt from the best hypothesis, by default on the object-space
    error (each point's distance from its pixel's ray), which is unbiased when the errors are in the predicted
    3D points. ``marginal``: two rounds of iteratively reweighted least squares with the Cauchy loss, its scale
@@ -79,8 +79,8 @@ class PnPResult:
     pixels the pose explains (:func:`~hccepose.pnp.confidence.pose_confidence`), in [0, 1]; ``inlier_ratio`` =
     inliers / n_scored; ``inlier_mask`` (n_scored,) over the scored points (bf/bfu: the n_pixels front points,
     then the back points); ``hypothesis_inliers``: the best hypothesis's count before refinement (marginal: on the
-    scoring subset); ``valid_hypotheses``: minimal sets that gave a pose; ``hypotheses``: minimal sets drawn up
-    to the last one scored (the adaptive search may stop before ``iterations``); ``sigma_px``: the robust
+    scoring subset); ``hypotheses``: minimal sets drawn and solved up to the last one scored (the adaptive search
+    may stop before ``iterations``); ``valid_hypotheses``: those of them that gave a pose; ``sigma_px``: the robust
     refinement's noise scale (NaN for ``count``); ``refined_by``: "robust" or "inliers", the refinement kept
     (marginal); ``n_correspondences``: all 2D-3D correspondences (interior
     included)."""
@@ -220,27 +220,25 @@ def _search_count(hyp: Hypotheses, K, xyz, uv, threshold_px, solver, info) -> tu
 
 def _search_marginal(hyp: Hypotheses, K, xyz, uv, threshold_px, solver, stop_probability,
                      info) -> tuple[np.ndarray, np.ndarray] | None:
-    """All minimal sets solved at once, then scored by the marginalised score in batches of ``BATCH`` until the
-    adaptive stop or the last batch."""
+    """The minimal sets solved and scored by the marginalised score in batches of ``BATCH`` (in drawing order)
+    until the adaptive stop or the last batch."""
     taus = threshold_px * TAU_LADDER
-    Rs, ts, drawn_of = solve_minimal(hyp, K, solver, with_index=True)
-    total = hyp.rows.shape[0]
-    best_score, best, best_count, done, drawn = -1.0, -1, 0, 0, 0
-    while done < Rs.shape[0]:
-        stop = done + BATCH
-        scores, counts = marginal_scores(Rs[done:stop], ts[done:stop], K, xyz, uv, taus, threshold_px)
-        h = int(np.argmax(scores))
-        if scores[h] > best_score:
-            best_score, best, best_count = float(scores[h]), done + h, int(counts[h])
-        done = min(stop, Rs.shape[0])
-        drawn = int(drawn_of[done - 1]) + 1 if done < Rs.shape[0] else total
+    total = len(hyp)
+    best_score, best_count, drawn, valid = -1.0, 0, 0, 0
+    found = None
+    while drawn < total:
+        Rs, ts = solve_minimal(hyp.batch(drawn, drawn + BATCH), K, solver)
+        drawn = min(drawn + BATCH, total)
+        valid += Rs.shape[0]
+        if Rs.shape[0]:
+            scores, counts = marginal_scores(Rs, ts, K, xyz, uv, taus, threshold_px)
+            h = int(np.argmax(scores))
+            if scores[h] > best_score:
+                best_score, best_count, found = float(scores[h]), int(counts[h]), (Rs[h].copy(), ts[h].copy())
         if stop_probability < 1.0 and drawn >= _needed(best_count / len(xyz), stop_probability):
             break
-    info["hypotheses"], info["valid_hypotheses"], info["hypothesis_inliers"] = drawn, int(Rs.shape[0]), best_count
-    if best < 0:
-        info["hypotheses"] = total
-        return None
-    return Rs[best].copy(), ts[best].copy()
+    info["hypotheses"], info["valid_hypotheses"], info["hypothesis_inliers"] = drawn, valid, best_count
+    return found
 
 
 def _needed(w: float, p: float) -> float:
@@ -272,8 +270,8 @@ def _refine_best(R, t, K, xyz, uv, sub, threshold_px, refine_error) -> tuple[np.
     higher marginalised score over all scored points wins (the robust fit is the better one under Gaussian-like
     noise wider than the threshold, the inlier fit under a network's structured errors: benchmarks/pnp.py and a
     trained network's test split)."""
-    R_r, t_r, sigma = _refine_robust(R, t, K, xyz, uv, sub, threshold_px, refine_error)
     rays = pixel_rays(K, uv) if refine_error == "object" else None
+    R_r, t_r, sigma = _refine_robust(R, t, K, xyz, uv, sub, threshold_px, refine_error, rays)
     R_i, t_i = _refine_inliers(R, t, K, xyz, uv, threshold_px, refine_error, REFINE_TOL, rays)
     scores, _ = marginal_scores(np.stack([R_r, R_i]), np.stack([t_r, t_i]), K, xyz, uv, threshold_px * TAU_LADDER,
                                 threshold_px)
@@ -282,13 +280,15 @@ def _refine_best(R, t, K, xyz, uv, sub, threshold_px, refine_error) -> tuple[np.
     return R_r, t_r, sigma, "robust"
 
 
-def _refine_robust(R, t, K, xyz, uv, sub, threshold_px, refine_error) -> tuple[np.ndarray, np.ndarray, float]:
+def _refine_robust(R, t, K, xyz, uv, sub, threshold_px, refine_error,
+                   rays: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, float]:
     """Two rounds of IRLS with the Cauchy loss, the first on the subset ``sub`` (from the hypothesis to
     near the optimum), the second on all scored points (``ROUND2_STEPS`` steps from there); each round's scale
-    from its residuals."""
+    from its residuals. ``rays``: the points' :func:`~hccepose.pnp.refine.pixel_rays` (object error)."""
     cap = threshold_px * TAU_LADDER.max()
     sigma = float("nan")
-    rays = pixel_rays(K, uv) if refine_error == "object" else None
+    if refine_error == "object" and rays is None:
+        rays = pixel_rays(K, uv)
     for points, steps in ((sub, 10), (slice(None), ROUND2_STEPS)):
         xyz_r, uv_r = xyz[points], uv[points]
         e, _ = reprojection_errors(R, t, K, xyz_r, uv_r)
