@@ -12,7 +12,7 @@ from test_pnp import HALF, R0, T0, K, angle_deg, box_maps, rot
 
 from hccepose.core.geometry import project
 from hccepose.pnp import dense_correspondences, solve_pose
-from hccepose.pnp.confidence import pose_confidence
+from hccepose.pnp.confidence import POSE_SPREAD, pose_confidence, pose_spread
 from hccepose.pnp.inliers import marginal_scores, reprojection_errors
 from hccepose.pnp.refine import _object_space_normal_equations, pixel_rays, robust_scale
 from hccepose.pnp.solver import _needed
@@ -126,11 +126,11 @@ def test_marginal_scoring_beats_the_inlier_count_under_noise(maps):
 def test_confidence_separates_the_pose_from_wrong_ones(maps):
     mask, front, back, grid = maps
     corr = dense_correspondences(mask, front, back, grid, "bfu")
-    assert pose_confidence(R0, T0, K, corr) == 1.0
+    assert pose_confidence(R0, T0, K, corr) == pytest.approx(1.0, abs=1e-9)  # exact points: no spread
     assert pose_confidence(rot([0, 1, 0], 20.0) @ R0, T0, K, corr) < 0.3
     assert pose_confidence(R0, T0 + [0.0, 15.0, 0.0], K, corr) < 0.3
     res = solve_pose(*noisy_maps(maps, 2.0, 0.3, seed=5), K, rng=0)
-    assert res.success and 0.55 < res.confidence < 0.75  # about the 70 % clean pixels
+    assert res.success and 0.35 < res.confidence < 0.75  # about the 70 % clean pixels, times the spread factor
 
 
 def test_front_behind_back_lowers_the_confidence(maps):
@@ -141,7 +141,7 @@ def test_front_behind_back_lowers_the_confidence(maps):
     m = mask & thick
     swapped = dense_correspondences(m, back, front, grid, "bfu")
     assert pose_confidence(R0, T0, K, swapped) == 0.0
-    assert pose_confidence(R0, T0, K, dense_correspondences(m, back, front, grid, "f")) == 1.0
+    assert pose_confidence(R0, T0, K, dense_correspondences(m, back, front, grid, "f")) == pytest.approx(1.0, abs=1e-9)
 
 
 def _bench():
@@ -183,3 +183,41 @@ def test_reprojection_errors_behind_the_camera():
     e, z = reprojection_errors(np.eye(3), np.array([0.0, 0.0, 500.0]), K, xyz, np.array([[K[0, 2], K[1, 2]]] * 2))
     assert e[0] == pytest.approx(0.0, abs=1e-9) and np.isinf(e[1])
     np.testing.assert_allclose(z, [500.0, -500.0])
+
+
+def test_pose_spread_is_the_propagated_covariance():
+    """The closed form equals the explicit mean over points of tr(M_i Cov M_i^T), M_i = d x_cam / d(w, dt) =
+    [-[x_cam]x | I], with Cov = sigma^2 (J^T W J)^-1 of the object-space residuals."""
+    rng = np.random.default_rng(7)
+    R, t = rot([0.2, 1.0, -0.3], 25.0), np.array([10.0, -5.0, 450.0])
+    xyz = rng.uniform(-40, 40, (400, 3))
+    uv = project(K, R, t, xyz + rng.normal(0.0, 1.5, xyz.shape))
+    w = (rng.random(400) < 0.8).astype(float)
+    rays = pixel_rays(K, uv)
+    JtJ, _, cost = _object_space_normal_equations(R, t, rays, xyz, w)
+    cov = cost / (w.sum() - 6) * np.linalg.inv(JtJ)
+    total = 0.0
+    for X in (xyz @ R.T + t)[w > 0]:
+        skew = np.array([[0, -X[2], X[1]], [X[2], 0, -X[0]], [-X[1], X[0], 0]])
+        M = np.hstack([-skew, np.eye(3)])
+        total += np.trace(M @ cov @ M.T)
+    assert pose_spread(R, t, K, xyz, uv, w) == pytest.approx(np.sqrt(total / w.sum()), rel=1e-9)
+    noisier = project(K, R, t, xyz + rng.normal(0.0, 6.0, xyz.shape))  # four times the noise
+    assert pose_spread(R, t, K, xyz, noisier, w) > 2.5 * pose_spread(R, t, K, xyz, uv, w)  # it scales with sigma
+    assert pose_spread(R, t, K, xyz[:5], uv[:5], np.ones(5)) == np.inf  # fewer points than parameters
+
+
+def test_confidence_falls_with_the_pose_spread(maps):
+    """Same agreeing pixels, noisier points: the share is about the same but the pose is less certain, so the
+    confidence is lower, by the factor 1 / (1 + c / POSE_SPREAD)."""
+    mask, front, back, grid = maps
+    corr_clean = dense_correspondences(mask, front, back, grid, "bfu")
+    rng = np.random.default_rng(8)
+    noisy = [front + rng.normal(0.0, 1.0, front.shape), back + rng.normal(0.0, 1.0, back.shape)]
+    corr_noisy = dense_correspondences(mask, *noisy, grid, "bfu")
+    clean, noisy_conf = pose_confidence(R0, T0, K, corr_clean), pose_confidence(R0, T0, K, corr_noisy)
+    assert noisy_conf < clean
+    xyz = np.concatenate([corr_noisy.last, corr_noisy.first])
+    spread = pose_spread(R0, T0, K, xyz, np.concatenate([corr_noisy.uv, corr_noisy.uv]), np.ones(len(xyz)))
+    extent = 2.0 * np.sqrt(np.mean(np.sum(np.square(xyz - xyz.mean(0)), axis=1)))
+    assert noisy_conf == pytest.approx(1.0 / (1.0 + spread / extent / POSE_SPREAD), rel=0.02)  # all pixels agree

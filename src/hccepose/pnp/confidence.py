@@ -1,10 +1,17 @@
-"""The pose confidence: the share of the usable pixels whose prediction the pose explains.
+"""The pose confidence: the share of the usable pixels whose prediction the pose explains, times how firmly the
+pose is determined by them.
 
 A pixel agrees with a pose (R, t) when its front and its back point both reproject within ``CONF_TOLERANCE``
 times the object's apparent size s (the RMS distance of the usable pixels' image points from their centroid),
 and, for bf / bfu, the front point is not behind the back point by more than that tolerance (at the point's
 depth, in mm). The tolerance is relative to the object's size in the image because ADD(-S) < 0.1 d is, so the
-confidence reads the same for a near and a far object. ``confidence`` is in [0, 1].
+confidence reads the same for a near and a far object.
+
+A network's pose errors are mostly along the viewing ray (the depth comes from the predicted points' scale), and
+the agreement cannot see those. So the share is divided by 1 + c / ``POSE_SPREAD``, where c is the
+pose's expected displacement of the points (RMS over the agreeing pixels' points, from the object-space
+least-squares covariance sigma^2 (J^T J)^-1 at the pose) over the points' extent (twice their RMS distance from
+their centroid, a stand-in for the diameter). ``confidence`` is in [0, 1].
 
 Degenerate inputs are recognised before any sampling (:func:`degenerate_reason`): fewer than ``MIN_PIXELS``
 usable pixels, image points on one line, object points on one line or at one place.
@@ -16,9 +23,14 @@ import numpy as np
 
 from hccepose.pnp.correspondences import DenseCorrespondences
 from hccepose.pnp.inliers import reprojection_errors
+from hccepose.pnp.refine import _object_space_normal_equations, pixel_rays
 
 #: A pixel agrees when its points reproject within this share of the object's apparent size (see above).
 CONF_TOLERANCE = 0.15
+
+#: The pose's expected displacement (over the points' extent) at which the confidence halves (chosen on the
+#: demo networks' val splits with benchmarks/pnp_on_demo.py: ROC AUC 0.80 there against 0.77 without the factor).
+POSE_SPREAD = 0.05
 
 #: Fewest usable pixels from which a pose is attempted.
 MIN_PIXELS = 6
@@ -55,12 +67,48 @@ def degenerate_reason(corr: DenseCorrespondences) -> str:
     return ""
 
 
+def pose_spread(R: np.ndarray, t: np.ndarray, K: np.ndarray, xyz: np.ndarray, uv: np.ndarray,
+                weights: np.ndarray) -> float:
+    """Expected RMS displacement (mm) of the points ``xyz`` under the pose's uncertainty: the covariance
+    sigma^2 (J^T W J)^-1 of the object-space least squares at (R, t) (sigma^2 its weighted residual variance),
+    propagated to x_cam = R x + t through d x_cam = w x x_cam + dt and averaged over the weighted points in
+    closed form. inf when the points do not determine the pose."""
+    R, t = np.ascontiguousarray(R, np.float64), np.ascontiguousarray(t, np.float64).ravel()
+    xyz, w = np.ascontiguousarray(xyz, np.float64), np.ascontiguousarray(weights, np.float64)
+    n = float(w.sum())
+    if n <= 6.0:
+        return float("inf")
+    JtJ, _, cost = _object_space_normal_equations(R, t, pixel_rays(K, uv), xyz, w)
+    try:
+        cov = cost / (n - 6.0) * np.linalg.inv(JtJ)
+    except np.linalg.LinAlgError:
+        return float("inf")
+    cam = xyz @ R.T + t
+    m = (w @ cam) / n
+    S = (cam * w[:, None]).T @ cam / n  # mean x x^T
+    A, B, C = cov[:3, :3], cov[:3, 3:], cov[3:, 3:]
+    v = np.array([B[2, 1] - B[1, 2], B[0, 2] - B[2, 0], B[1, 0] - B[0, 1]])  # E[dt x w]
+    msd = np.trace(S) * np.trace(A) - np.trace(A @ S) + 2.0 * m @ v + np.trace(C)
+    return float(np.sqrt(msd)) if msd >= 0.0 and np.isfinite(msd) else float("inf")
+
+
 def pose_confidence(R: np.ndarray, t: np.ndarray, K: np.ndarray, corr: DenseCorrespondences) -> float:
-    """Share of the usable pixels that agree with the pose (R, t) (see the module docstring)."""
+    """Share of the usable pixels that agree with the pose (R, t), times the pose-spread factor (see the module
+    docstring)."""
     tol = CONF_TOLERANCE * apparent_size(corr.uv)
     e_front, z_front = reprojection_errors(R, t, K, corr.last, corr.uv)
     e_back, z_back = reprojection_errors(R, t, K, corr.first, corr.uv)
     ok = (e_front < tol) & (e_back < tol)
     if corr.strategy in ("bf", "bfu"):
         ok &= z_front <= z_back + tol * np.maximum(z_back, 0.0) / K[0, 0]
-    return float(np.mean(ok)) if ok.size else 0.0
+    share = float(np.mean(ok)) if ok.size else 0.0
+    if share == 0.0:
+        return 0.0
+    xyz = np.concatenate([corr.last, corr.first])
+    w = np.concatenate([ok, ok]).astype(np.float64)
+    centred = xyz[np.concatenate([ok, ok])]
+    extent = 2.0 * float(np.sqrt(np.mean(np.sum(np.square(centred - centred.mean(0)), axis=1))))
+    spread = pose_spread(R, t, K, xyz, np.concatenate([corr.uv, corr.uv]), w)
+    if not (extent > 0.0 and np.isfinite(spread)):
+        return 0.0
+    return share / (1.0 + (spread / extent) / POSE_SPREAD)

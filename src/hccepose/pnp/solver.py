@@ -65,9 +65,10 @@ REFINE_TOL = 1e-6
 #: Levenberg-Marquardt steps of the robust refinement's second round (on all points, from near the optimum).
 ROUND2_STEPS = 2
 
-#: Below this confidence a pose is returned with success=False: it explains almost no pixel (random points give
-#: 0.000 on the benchmark's catalogue; right poses of a weak network reached 0.06, so 0.1 dropped some).
-MIN_CONFIDENCE = 0.02
+#: Below this confidence a pose is returned with success=False. Chosen on the demo networks' val splits (GT-box
+#: maps of seeds 0-2, benchmarks/pnp_on_demo.py --split val): the largest level that keeps 99 % of the right poses
+#: (ADD(-S) < 0.1 d); it flags about a fifth of the wrong ones there. Random points give 0.000.
+MIN_CONFIDENCE = 0.01
 
 
 @dataclass(eq=False)
