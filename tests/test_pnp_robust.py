@@ -93,12 +93,13 @@ def test_adaptive_stop_count():
 
 def test_clean_maps_stop_early_and_noisy_maps_use_more(maps):
     mask, front, back, grid = maps
-    exact = solve_pose(mask, front, back, grid, K, rng=0)
+    exact = solve_pose(mask, front, back, grid, K, rng=0, stop_probability=0.99)
     assert exact.success and exact.hypotheses == 30  # the first batch holds an all-inlier triple with p > 0.99
     full = solve_pose(mask, front, back, grid, K, rng=0, stop_probability=1.0)
     assert full.hypotheses == 150
-    hard = solve_pose(*noisy_maps(maps, 3.0, 0.3, seed=3), K, rng=0)
+    hard = solve_pose(*noisy_maps(maps, 3.0, 0.3, seed=3), K, rng=0, stop_probability=0.99)
     assert hard.success and hard.hypotheses > 30
+    assert solve_pose(mask, front, back, grid, K, rng=0).hypotheses == 150  # the default draws all
 
 
 def test_marginal_scoring_beats_the_inlier_count_under_noise(maps):

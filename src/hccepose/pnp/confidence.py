@@ -19,6 +19,7 @@ usable pixels, image points on one line, object points on one line or at one pla
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from hccepose.pnp.correspondences import DenseCorrespondences
@@ -39,9 +40,47 @@ MIN_PIXELS = 6
 _FLAT = 1e-3
 
 
+@numba.njit(cache=True, nogil=True)
+def _rms_radius(pts) -> float:
+    """RMS distance of the points (N, D) from their centroid."""
+    n, d = pts.shape
+    total = 0.0
+    for k in range(d):
+        mean = 0.0
+        for i in range(n):
+            mean += pts[i, k]
+        mean /= n
+        for i in range(n):
+            total += (pts[i, k] - mean) ** 2
+    return np.sqrt(total / n)
+
+
 def apparent_size(uv: np.ndarray) -> float:
     """RMS distance (px) of the image points from their centroid."""
-    return float(np.sqrt(np.mean(np.sum(np.square(uv - uv.mean(0)), axis=1))))
+    return float(_rms_radius(np.ascontiguousarray(uv, np.float64))) if len(uv) else float("nan")
+
+
+@numba.njit(cache=True, nogil=True)
+def _camera_moments(R, t, pts, w, out):
+    """Adds to ``out`` (10,) the weighted sums of 1, x_cam (3) and x_cam x_cam^T (the 6 upper entries) over the
+    points (N, 3) at x_cam = R x + t."""
+    for i in range(pts.shape[0]):
+        wi = w[i]
+        if wi == 0.0:
+            continue
+        X = R[0, 0] * pts[i, 0] + R[0, 1] * pts[i, 1] + R[0, 2] * pts[i, 2] + t[0]
+        Y = R[1, 0] * pts[i, 0] + R[1, 1] * pts[i, 1] + R[1, 2] * pts[i, 2] + t[1]
+        Z = R[2, 0] * pts[i, 0] + R[2, 1] * pts[i, 1] + R[2, 2] * pts[i, 2] + t[2]
+        out[0] += wi
+        out[1] += wi * X
+        out[2] += wi * Y
+        out[3] += wi * Z
+        out[4] += wi * X * X
+        out[5] += wi * X * Y
+        out[6] += wi * X * Z
+        out[7] += wi * Y * Y
+        out[8] += wi * Y * Z
+        out[9] += wi * Z * Z
 
 
 def _second_extent(points: np.ndarray) -> tuple[float, float]:
@@ -67,29 +106,41 @@ def degenerate_reason(corr: DenseCorrespondences) -> str:
     return ""
 
 
+def _spread_and_extent(R, t, K, point_sets, uv, weights) -> tuple[float, float]:
+    """(:func:`pose_spread`, twice the points' weighted RMS distance from their centroid) in mm, over the point
+    sets (each (N, 3), all seen at the image points uv (N, 2) with the weights (N,))."""
+    R, t = np.ascontiguousarray(R, np.float64), np.ascontiguousarray(t, np.float64).ravel()
+    w = np.ascontiguousarray(weights, np.float64)
+    rays = pixel_rays(K, uv)
+    JtJ, cost, sums = np.zeros((6, 6)), 0.0, np.zeros(10)
+    for pts in point_sets:
+        pts = np.ascontiguousarray(pts, np.float64)
+        J, _, c = _object_space_normal_equations(R, t, rays, pts, w)
+        JtJ, cost = JtJ + J, cost + c
+        _camera_moments(R, t, pts, w, sums)
+    n = sums[0]
+    if n <= 6.0:
+        return float("inf"), 0.0
+    m = sums[1:4] / n
+    S = np.array([[sums[4], sums[5], sums[6]], [sums[5], sums[7], sums[8]], [sums[6], sums[8], sums[9]]]) / n
+    extent = 2.0 * float(np.sqrt(max(np.trace(S) - m @ m, 0.0)))
+    try:
+        cov = cost / (n - 6.0) * np.linalg.inv(JtJ)
+    except np.linalg.LinAlgError:
+        return float("inf"), extent
+    A, B, C = cov[:3, :3], cov[:3, 3:], cov[3:, 3:]
+    v = np.array([B[2, 1] - B[1, 2], B[0, 2] - B[2, 0], B[1, 0] - B[0, 1]])  # E[dt x w]
+    msd = np.trace(S) * np.trace(A) - np.trace(A @ S) + 2.0 * m @ v + np.trace(C)
+    return (float(np.sqrt(msd)) if msd >= 0.0 and np.isfinite(msd) else float("inf")), extent
+
+
 def pose_spread(R: np.ndarray, t: np.ndarray, K: np.ndarray, xyz: np.ndarray, uv: np.ndarray,
                 weights: np.ndarray) -> float:
     """Expected RMS displacement (mm) of the points ``xyz`` under the pose's uncertainty: the covariance
     sigma^2 (J^T W J)^-1 of the object-space least squares at (R, t) (sigma^2 its weighted residual variance),
     propagated to x_cam = R x + t through d x_cam = w x x_cam + dt and averaged over the weighted points in
     closed form. inf when the points do not determine the pose."""
-    R, t = np.ascontiguousarray(R, np.float64), np.ascontiguousarray(t, np.float64).ravel()
-    xyz, w = np.ascontiguousarray(xyz, np.float64), np.ascontiguousarray(weights, np.float64)
-    n = float(w.sum())
-    if n <= 6.0:
-        return float("inf")
-    JtJ, _, cost = _object_space_normal_equations(R, t, pixel_rays(K, uv), xyz, w)
-    try:
-        cov = cost / (n - 6.0) * np.linalg.inv(JtJ)
-    except np.linalg.LinAlgError:
-        return float("inf")
-    cam = xyz @ R.T + t
-    m = (w @ cam) / n
-    S = (cam * w[:, None]).T @ cam / n  # mean x x^T
-    A, B, C = cov[:3, :3], cov[:3, 3:], cov[3:, 3:]
-    v = np.array([B[2, 1] - B[1, 2], B[0, 2] - B[2, 0], B[1, 0] - B[0, 1]])  # E[dt x w]
-    msd = np.trace(S) * np.trace(A) - np.trace(A @ S) + 2.0 * m @ v + np.trace(C)
-    return float(np.sqrt(msd)) if msd >= 0.0 and np.isfinite(msd) else float("inf")
+    return _spread_and_extent(R, t, K, [xyz], uv, weights)[0]
 
 
 def pose_confidence(R: np.ndarray, t: np.ndarray, K: np.ndarray, corr: DenseCorrespondences) -> float:
@@ -101,14 +152,10 @@ def pose_confidence(R: np.ndarray, t: np.ndarray, K: np.ndarray, corr: DenseCorr
     ok = (e_front < tol) & (e_back < tol)
     if corr.strategy in ("bf", "bfu"):
         ok &= z_front <= z_back + tol * np.maximum(z_back, 0.0) / K[0, 0]
-    share = float(np.mean(ok)) if ok.size else 0.0
-    if share == 0.0:
+    n_ok = int(np.count_nonzero(ok))
+    if n_ok == 0:
         return 0.0
-    xyz = np.concatenate([corr.last, corr.first])
-    w = np.concatenate([ok, ok]).astype(np.float64)
-    centred = xyz[np.concatenate([ok, ok])]
-    extent = 2.0 * float(np.sqrt(np.mean(np.sum(np.square(centred - centred.mean(0)), axis=1))))
-    spread = pose_spread(R, t, K, xyz, np.concatenate([corr.uv, corr.uv]), w)
+    spread, extent = _spread_and_extent(R, t, K, (corr.last, corr.first), corr.uv, ok.astype(np.float64))
     if not (extent > 0.0 and np.isfinite(spread)):
         return 0.0
-    return share / (1.0 + (spread / extent) / POSE_SPREAD)
+    return n_ok / ok.size / (1.0 + (spread / extent) / POSE_SPREAD)

@@ -16,7 +16,9 @@ and the full-image intrinsics K. The steps, one module each:
    ``scoring="count"`` (the first round): the inlier count at ``threshold_px``. Hypotheses are solved and
    scored in batches of ``BATCH`` and the search stops once, with the best hypothesis's inlier ratio w at
    ``threshold_px``, the sets drawn so far would have held an all-inlier triple with probability
-   ``stop_probability`` (n >= log(1 - p) / log(1 - w^3)).
+   ``stop_probability`` (n >= log(1 - p) / log(1 - w^3)). The stop is off by default (``stop_probability=1``):
+   on the demo networks' val maps (GT boxes, seeds 0-2, 5 RANSAC seeds) stopping at 0.99 lost 0.006 ADD(-S)
+   recall against drawing all 150 sets, and under the benchmark's noise at 2 px it never fires.
 5. :mod:`~hccepose.pnp.refine`: Levenberg-Marquardt from the best hypothesis, by default on the object-space
    error (each point's distance from its pixel's ray), which is unbiased when the errors are in the predicted
    3D points. ``marginal``: two rounds of iteratively reweighted least squares with the Cauchy loss, its scale
@@ -59,8 +61,9 @@ BATCH = 30
 #: marginalised score ranks hypotheses on every other one of them (the second round takes all points).
 SUBSET_POINTS = 2048
 
-#: The robust refinement's Levenberg-Marquardt stops when a step lowers the cost by less than this share.
-REFINE_TOL = 1e-6
+#: The refinements' Levenberg-Marquardt stops when a step lowers the cost by less than this share (1e-6 moved
+#: the benchmark's poses by under 0.001 degrees and 0.001 mm against this, and took 9 % longer).
+REFINE_TOL = 1e-4
 
 #: Levenberg-Marquardt steps of the robust refinement's second round (on all points, from near the optimum).
 ROUND2_STEPS = 2
@@ -140,14 +143,15 @@ def solve_pose(
     refine_error: str = "object",
     *,
     scoring: str = "marginal",
-    stop_probability: float = 0.99,
+    stop_probability: float = 1.0,
     min_confidence: float = MIN_CONFIDENCE,
 ) -> PnPResult:
     """Pose (R, t) of the object from predicted front/back coordinates with the constrained RANSAC-PnP.
 
     ``mask`` (H, W) bool, ``front_xyz``/``back_xyz`` (H, W, 3) object frame mm, ``pixel_uv`` (H, W, 2) image
     point of every crop pixel, ``K`` (3, 3) of the full image. ``iterations``: the most hypotheses;
-    ``stop_probability``: the adaptive search's confidence (1 draws all ``iterations``). See the module docstring
+    ``stop_probability``: the adaptive search's confidence (1, the default, draws all ``iterations``; 0.99
+    stops once an all-inlier sample is that likely). See the module docstring
     for the method.
     """
     if strategy not in STRATEGIES:
@@ -254,11 +258,13 @@ def _needed(w: float, p: float) -> float:
 
 def _refine_inliers(R, t, K, xyz, uv, threshold_px, refine_error, tol: float = 1e-12,
                     rays: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The first round's refinement: least squares on the inliers, re-selected once."""
+    """The first round's refinement: least squares on the inliers (weight 1, the others 0), re-selected once."""
+    if refine_error == "object" and rays is None:
+        rays = pixel_rays(K, uv)
     inl = inlier_mask(R, t, K, xyz, uv, threshold_px)
     for _ in range(2):
-        R_ref, t_ref = refine_pose(R, t, K, xyz[inl], uv[inl], error=refine_error, tol=tol,
-                                   rays=None if rays is None else rays[inl])
+        R_ref, t_ref = refine_pose(R, t, K, xyz, uv, error=refine_error, weights=inl.astype(np.float64), tol=tol,
+                                   rays=rays)
         new = inlier_mask(R_ref, t_ref, K, xyz, uv, threshold_px)
         if new.sum() < MIN_SET or not (np.all(np.isfinite(R_ref)) and np.all(np.isfinite(t_ref))):
             break  # keep the last pose with support
