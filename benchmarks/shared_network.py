@@ -25,7 +25,7 @@ and of the whole estimate (crop, network, decode, PnP), in ms.
 Usage (what the README reports)::
 
     python benchmarks/shared_network.py --data /tmp/shared_data --out /tmp/shared_bench --steps 500 \\
-        --seeds 0 1 --threads 1
+        --seeds 0 1 --same-total-seeds 0 --threads 1
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def train_config(args: argparse.Namespace, seed: int, steps: int, out: Path):
         **recipe("cpu"), "dataset": str(args.data), "split": "train_pbr", "iterations": steps, "seed": seed,
         "threads": str(args.threads), "device": "cpu", "out": str(out), "progress": False, "tensorboard": False,
         "val_split": "val", "val_interval": steps, "val_max_instances": args.val_instances,
-        "checkpoint_interval": max(steps, 1),
+        "checkpoint_interval": max(steps, 1), "pretrained": args.pretrained,
     }, source="benchmark")
 
 
@@ -164,6 +164,8 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--runs", nargs="+", choices=RUNS, default=list(RUNS))
+    parser.add_argument("--same-total-seeds", type=int, nargs="*",
+                        help="the seeds that also train shared_same_total (its 4 S steps cost the most) [all]")
     parser.add_argument("--conditionings", nargs="+", choices=("heads", "film"), default=["heads"])
     parser.add_argument("--score-split", default="test", choices=("test", "val"))
     parser.add_argument("--train-scenes", type=int, default=30)
@@ -178,6 +180,7 @@ def main() -> None:
     parser.add_argument("--timing-images", type=int, default=12)
     parser.add_argument("--timing-repeats", type=int, default=3)
     parser.add_argument("--synth-only", action="store_true", help="make (or check) the dataset, then stop")
+    parser.add_argument("--pretrained", help="trunk weights every run starts from (a local state_dict file)")
     args = parser.parse_args()
     if args.synth_only:
         print(json.dumps(build_dataset(args)))
@@ -188,34 +191,41 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     t_start = time.perf_counter()
     report: dict = {"dataset": build_dataset(args), "steps": args.steps, "seeds": args.seeds,
+                    "same_total_seeds": args.same_total_seeds if args.same_total_seeds is not None else args.seeds,
                     "threads": args.threads, "score_split": args.score_split, "conditionings": args.conditionings,
+                    "pretrained": args.pretrained,
                     "runs": {}}
     out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
     last: dict[str, list] = {}
-    for seed in args.seeds:
-        for name in args.runs:
-            for conditioning in (["-"] if name == "per_object" else args.conditionings):
-                label = name if name == "per_object" or len(args.conditionings) == 1 else f"{name}/{conditioning}"
-                folder = out / f"seed{seed}" / label.replace("/", "_")
-                checkpoints, seconds = train_run(args, name, conditioning, seed, folder)
-                entry = {"train_s": round(seconds, 1), **score(args, checkpoints, folder / f"pred_{args.score_split}")}
-                report["runs"].setdefault(label, {})[str(seed)] = entry
-                last[label] = checkpoints
-                print(json.dumps({"progress": label, "seed": seed, **entry}), file=sys.stderr, flush=True)
+    # the target's pair (per_object, shared_one_network) of every seed first, the timing after the first pair,
+    # shared_same_total (4 S steps) last: a run cut short still holds the comparisons that matter most
+    order = [(seed, name) for seed in args.seeds for name in args.runs if name != "shared_same_total"]
+    order += [(seed, "shared_same_total") for seed in args.seeds if "shared_same_total" in args.runs
+              and (args.same_total_seeds is None or seed in args.same_total_seeds)]
+    for seed, name in order:
+        for conditioning in (["-"] if name == "per_object" else args.conditionings):
+            label = name if name == "per_object" or len(args.conditionings) == 1 else f"{name}/{conditioning}"
+            folder = out / f"seed{seed}" / label.replace("/", "_")
+            checkpoints, seconds = train_run(args, name, conditioning, seed, folder)
+            entry = {"train_s": round(seconds, 1), **score(args, checkpoints, folder / f"pred_{args.score_split}")}
+            report["runs"].setdefault(label, {})[str(seed)] = entry
+            last[label] = checkpoints
+            print(json.dumps({"progress": label, "seed": seed, **entry}), file=sys.stderr, flush=True)
+            shared = last.get("shared_one_network") or last.get("shared_same_total")
+            if "timing" not in report and "per_object" in last and shared:
+                report["timing"] = timing(args, last["per_object"], shared)
+                print(json.dumps({"timing": report["timing"]}), file=sys.stderr, flush=True)
+            (out / "report_partial.json").write_text(json.dumps(report))
     for by_seed in report["runs"].values():
         seeds = list(by_seed.values())
         by_seed["mean_AR"] = round(statistics.mean(s["mean_AR"] for s in seeds), 4)
         by_seed["mean_ADD_S"] = round(statistics.mean(s["mean_ADD_S"] for s in seeds), 4)
         by_seed["train_s"] = round(statistics.mean(s["train_s"] for s in seeds), 1)
     runs = report["runs"]
-    if "per_object" in runs and "shared_one_network" in runs:
-        report["target_ar_gap"] = {"shared_one_network_minus_per_object": round(
-            runs["shared_one_network"]["mean_AR"] - runs["per_object"]["mean_AR"], 4), "target": -0.03}
-        report["target_ar_gap"]["met"] = report["target_ar_gap"]["shared_one_network_minus_per_object"] >= -0.03
-    if "per_object" in last:
-        shared = last.get("shared_same_total") or last.get("shared_one_network")
-        if shared:
-            report["timing"] = timing(args, last["per_object"], shared)
+    if "per_object" in runs and "shared_one_network" in runs:  # both trained for every seed
+        gap = round(runs["shared_one_network"]["mean_AR"] - runs["per_object"]["mean_AR"], 4)
+        report["target_ar_gap"] = {"shared_one_network_minus_per_object": gap, "target": -0.03, "met": gap >= -0.03}
     report["seconds"] = round(time.perf_counter() - t_start, 1)
     print(json.dumps(report))
 

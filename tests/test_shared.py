@@ -231,14 +231,17 @@ def test_estimator_runs_every_object_of_a_shared_checkpoint_in_one_forward_pass(
 def test_cli_train_shared_then_predict_the_run(root, tmp_path):
     from hccepose.cli import main
     from hccepose.cli.train import CONDITIONINGS as CLI_CONDITIONINGS
+    from hccepose.cli.train import DEFAULT_CONDITIONING as CLI_DEFAULT
+    from hccepose.model.shared import DEFAULT_CONDITIONING
 
-    assert CLI_CONDITIONINGS == CONDITIONINGS
+    assert (CLI_CONDITIONINGS, CLI_DEFAULT) == (CONDITIONINGS, DEFAULT_CONDITIONING)
     out = tmp_path / "run"
     args = ["train", "--dataset", str(root), "--obj-ids", "all", "--shared", "--preset", "lite", "--input-size",
             "32", "--levels", "2", "--batch-size", "2", "--iterations", "2", "--workers", "0", "--no-progress",
             "--no-tensorboard", "--threads", "1", "--device", "cpu", "--out", str(out)]
     assert main(args) == 0
-    assert load_any_checkpoint(out / "last.pt").obj_ids == [1, 2]
+    ckpt = load_any_checkpoint(out / "last.pt")
+    assert (ckpt.obj_ids, ckpt.conditioning) == ([1, 2], DEFAULT_CONDITIONING)
     assert main(["train", "--dataset", str(root), "--shared", "--out", str(tmp_path / "y")]) == 2  # no --obj-ids
     bad = list(args)
     bad[bad.index("all")] = "1"

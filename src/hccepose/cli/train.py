@@ -29,7 +29,7 @@ if TYPE_CHECKING:
 
 #: hccepose.model.shared.CONDITIONINGS and its default, restated so that the CLI loads without torch (a test pins them)
 CONDITIONINGS = ("heads", "film")
-DEFAULT_CONDITIONING = "heads"
+DEFAULT_CONDITIONING = "film"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -43,8 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="train one network per object (every object of models_info.json, or the listed "
                              "ids) into --out/obj_XXXXXX, with a summary in --out/summary.json; replaces --obj-id")
     parser.add_argument("--shared", nargs="?", const=DEFAULT_CONDITIONING, choices=CONDITIONINGS, metavar="HOW",
-                        help="with --obj-ids: ONE network for all the listed objects into --out (per-object output "
-                             "heads on one trunk, or 'film': an object-conditioned decoder) [heads]")
+                        help="with --obj-ids: ONE network for all the listed objects into --out ('film': the "
+                             "decoder conditioned on the object, or 'heads': per-object output heads on one trunk) "
+                             "[film]")
     config.add_arguments(parser, TrainConfig)
 
 

@@ -29,7 +29,7 @@ from torch import nn
 from hccepose.core.io import atomic_write
 from hccepose.core.model_info import ModelInfo
 from hccepose.model.network import NetworkConfig, build_network
-from hccepose.model.shared import SharedCodeNetwork
+from hccepose.model.shared import DEFAULT_CONDITIONING, SharedCodeNetwork
 from hccepose.model.torch_files import read_torch_file
 
 CHECKPOINT_FORMAT = "hccepose-checkpoint"
@@ -170,7 +170,7 @@ class SharedCheckpoint:
     obj_ids: list[int]
     infos: dict[int, ModelInfo]
     weights: dict[str, torch.Tensor]
-    conditioning: str = "heads"
+    conditioning: str = DEFAULT_CONDITIONING
     crop_scale: float = 1.5
     decode_levels: dict[int, int | None] = dataclasses.field(default_factory=dict)
     config: dict[str, Any] = dataclasses.field(default_factory=dict)

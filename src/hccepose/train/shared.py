@@ -6,7 +6,8 @@ The run is the per-object loop's (:mod:`.loop`: the same step, sample order, sch
 
 - data: :class:`hccepose.data.MultiObjectCropDataset` of every object's training crops from the same split and
   scenes (the config's data settings), each object equally often;
-- network: :class:`hccepose.model.shared.SharedCodeNetwork` (``conditioning``: per-object output heads or FiLM);
+- network: :class:`hccepose.model.shared.SharedCodeNetwork` (``conditioning``: FiLM, the default, or per-object
+  output heads);
   each object keeps its own models_info box, codec decoding and symmetry-canonical labels;
 - loss: :class:`hccepose.model.shared.SharedLoss`, one set of error histograms (level weights) per object;
 - validation: each object's held-out crops through its :class:`~hccepose.model.shared.ObjectView`; the val record
@@ -39,7 +40,14 @@ from hccepose.data import CropDataset, MultiObjectCropDataset
 from hccepose.mesh import Mesh
 from hccepose.model import NetworkConfig
 from hccepose.model.checkpoint import ResumeState, SharedCheckpoint, load_any_checkpoint, save_checkpoint
-from hccepose.model.shared import ObjectView, SharedCodeNetwork, SharedLoss, build_shared_network, check_conditioning
+from hccepose.model.shared import (
+    DEFAULT_CONDITIONING,
+    ObjectView,
+    SharedCodeNetwork,
+    SharedLoss,
+    build_shared_network,
+    check_conditioning,
+)
 from hccepose.train.distributed import (
     DistContext,
     barrier,
@@ -108,8 +116,8 @@ class SharedRun:
     elapsed = Run.elapsed
 
 
-def train_shared(cfg: TrainConfig, obj_ids: Sequence[int], conditioning: str = "heads", *, resume: bool = False,
-                 inject_nan_at: Iterable[int] = ()) -> TrainResult:
+def train_shared(cfg: TrainConfig, obj_ids: Sequence[int], conditioning: str = DEFAULT_CONDITIONING, *,
+                 resume: bool = False, inject_nan_at: Iterable[int] = ()) -> TrainResult:
     """Train one network for ``obj_ids`` (the config's ``data.obj_id`` is ignored) into ``cfg.run.out``; see the
     module docstring. ``resume``: continue from ``OUT/last.pt`` (refused when it was written for other objects, a
     different network or conditioning). ``inject_nan_at``: steps whose loss is made NaN (tests)."""
