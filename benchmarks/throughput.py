@@ -6,27 +6,28 @@ against onnxruntime in the same run: one JSON object on stdout.
 - ``gt_boxes``: per image N objects (``--objects``, default 1 5 10): the image's GT boxes (bbox_visib), repeated
   when the image has fewer than N, box k given to object k; the N objects are N copies of the checkpoint's
   network under ids 1..N, so each has its own network call as distinct objects would. Configurations:
-  ``baseline`` (torch, one image per call, PnP one at a time: the path before batching), ``torch`` and
-  ``onnxruntime`` (``--batch-images`` images per ``estimate_batch`` call, ``--threads`` PnP threads).
+  ``baseline`` (torch, one image per call, PnP one at a time: the path before batching), ``torch``,
+  ``onnxruntime`` and ``onnxruntime_int8_static`` (``--batch-images`` images per ``estimate_batch`` call,
+  ``--pnp-threads`` PnP threads); ``--configs`` picks some of them.
   Per configuration: ms per pose of each stage (``read``: the image file; ``crop``, ``network``, ``decode``,
   ``pnp`` from the estimates' timings, so with PnP threads ``pnp`` is summed thread time), wall ms per image and
   poses/s (wall clock, reading included).
 - ``detector``: the same with the detector in the loop (``--detector``; the onnxruntime configuration runs its
   ONNX export), its boxes of score >= ``--min-score``, the real network only.
 - ``network``: ms per crop of the network stage alone (batch ``--crop-batch``) for torch, onnxruntime and
-  onnxruntime int8 (dynamic quantisation), for the checkpoint and for the ``resnet34`` preset (random weights:
-  the network's cost does not depend on them); ``ratio`` = torch / onnxruntime.
+  onnxruntime int8 (dynamic quantisation, and static: calibrated on ``--calibration-split``'s GT crops, never the
+  timed split's), for the checkpoint and for the ``resnet34`` preset (random weights: the network's cost does not
+  depend on them); ``ratio`` = torch / onnxruntime.
 - ``accuracy`` (``--accuracy``): ADD(-S) on the split with GT boxes (``hccepose.evaluate``) for torch,
-  onnxruntime and int8; ``delta`` to torch.
-- ``cold_start`` (``--cold-start``): seconds from a fresh ``python`` to the first image's poses (imports,
-  checkpoint, image, estimate), with an empty numba cache (a fresh environment) and again with the cache it wrote.
+  onnxruntime and both int8s; ``delta`` to torch.
 - ``load``: os.getloadavg() at the start and the end (the machine may be shared: compare ratios in one run).
 
-``--threads N`` sets torch's and onnxruntime's threads and the PnP threads. ``--device cuda``: torch and
-onnxruntime (onnxruntime-gpu) on the GPU.
+``--threads N`` sets torch's and onnxruntime's threads and (unless ``--pnp-threads`` is given) the PnP threads.
+``--device cuda``: torch and onnxruntime (onnxruntime-gpu) on the GPU. The cold start (fresh processes) is
+``benchmarks/cold_start.py``'s.
 
 Usage: ``python benchmarks/throughput.py --checkpoint RUN --dataset DS [--detector DRUN] [--threads 2]
-[--accuracy] [--cold-start]``
+[--pnp-threads 2] [--accuracy]``
 """
 
 from __future__ import annotations
@@ -35,7 +36,6 @@ import argparse
 import dataclasses
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -50,7 +50,7 @@ from hccepose.detect.predictor import Detector
 from hccepose.inference.estimator import STAGES, Estimator, ObjectNetwork, resolve_checkpoint
 from hccepose.inference.runtime import OnnxPoseNetwork
 from hccepose.model.checkpoint import Checkpoint, build_model, load_checkpoint
-from hccepose.model.export import export_pose_network, quantize_int8
+from hccepose.model.export import export_pose_network, quantize_int8, quantize_int8_static
 from hccepose.model.network import PRESETS, build_network
 
 
@@ -108,35 +108,44 @@ def _run(est: Estimator, items: list, boxes_of, batch_images: int, detector: Det
             "poses_per_s": round(poses / wall, 1) if wall > 0 else None}
 
 
-def _estimators(template: ObjectNetwork, onnx_model: OnnxPoseNetwork, n: int, threads: int, device: str,
-                seed: int) -> dict[str, tuple[Estimator, int]]:
-    """name -> (estimator, images per call)."""
-    onnx_template = dataclasses.replace(template, model=onnx_model)
-    return {
-        "baseline": (Estimator(_networks(template, n), device=device, seed=seed), 1),
-        "torch": (Estimator(_networks(template, n), device=device, pnp_threads=threads, seed=seed), 0),
-        "onnxruntime": (Estimator(_networks(onnx_template, n), device=device, runtime="onnxruntime",
-                                  pnp_threads=threads, seed=seed), 0),
-    }
+CONFIGS = ("baseline", "torch", "onnxruntime", "onnxruntime_int8_static")
 
 
-def gt_box_throughput(args: argparse.Namespace, template: ObjectNetwork, onnx_model: OnnxPoseNetwork) -> dict:
+def _estimators(template: ObjectNetwork, onnx_models: dict[str, OnnxPoseNetwork], n: int, args: argparse.Namespace
+                ) -> dict[str, tuple[Estimator, int]]:
+    """name -> (estimator, images per call) of the configurations in ``args.configs``."""
+    out = {}
+    for name in args.configs:
+        if name == "baseline":
+            out[name] = (Estimator(_networks(template, n), device=args.device, seed=args.seed), 1)
+        elif name == "torch":
+            out[name] = (Estimator(_networks(template, n), device=args.device, pnp_threads=args.pnp_threads,
+                                   seed=args.seed), 0)
+        else:
+            nets = _networks(dataclasses.replace(template, model=onnx_models[name]), n)
+            out[name] = (Estimator(nets, device=args.device, runtime="onnxruntime", pnp_threads=args.pnp_threads,
+                                   seed=args.seed), 0)
+    return out
+
+
+def gt_box_throughput(args: argparse.Namespace, template: ObjectNetwork, onnx_models: dict) -> dict:
     items = _images(args.dataset, args.split, args.images)
     gt = GTBoxes(BopDataset(args.dataset).split(args.split), [template.obj_id])
     out: dict = {}
     for n in args.objects:
         out[str(n)] = {}
-        for name, (est, per_call) in _estimators(template, onnx_model, n, args.threads, args.device,
-                                                   args.seed).items():
+        for name, (est, per_call) in _estimators(template, onnx_models, n, args).items():
             batch = per_call or args.batch_images
             _run(est, items[:batch], lambda s, i, n=n: _boxes(gt, s, i, n), batch)  # warm-up (compile, init)
             out[str(n)][name] = _run(est, items, lambda s, i, n=n: _boxes(gt, s, i, n), batch)
-        base, ort = out[str(n)]["baseline"]["poses_per_s"], out[str(n)]["onnxruntime"]["poses_per_s"]
-        out[str(n)]["speedup_onnxruntime_vs_baseline"] = round(ort / base, 2) if base else None
+        base = out[str(n)].get("baseline", {}).get("poses_per_s")
+        for name in args.configs:
+            if name != "baseline" and base:
+                out[str(n)][f"speedup_{name}_vs_baseline"] = round(out[str(n)][name]["poses_per_s"] / base, 2)
     return out
 
 
-def detector_throughput(args: argparse.Namespace, template: ObjectNetwork, onnx_model: OnnxPoseNetwork) -> dict:
+def detector_throughput(args: argparse.Namespace, template: ObjectNetwork, onnx_models: dict) -> dict:
     """The loop with the detector: torch's for baseline and torch, its onnxruntime export for onnxruntime."""
     from hccepose.detect.export import export_detector, load_onnx_detector
 
@@ -145,8 +154,7 @@ def detector_throughput(args: argparse.Namespace, template: ObjectNetwork, onnx_
                                                    device=args.ort_device, min_score=args.min_score)}
     items = _images(args.dataset, args.split, args.images)
     out = {}
-    for name, (est, per_call) in _estimators(template, onnx_model, 1, args.threads, args.device,
-                                               args.seed).items():
+    for name, (est, per_call) in _estimators(template, onnx_models, 1, args).items():
         batch = per_call or args.batch_images
         detector = detectors["onnxruntime" if est.runtime == "onnxruntime" else "torch"]
         _run(est, items[:batch], None, batch, detector)
@@ -165,7 +173,7 @@ def _time_network(fn, crops: np.ndarray, repeats: int) -> float:
 
 
 def network_stage(ckpt: Checkpoint, args: argparse.Namespace) -> dict:
-    """ms per crop (best of ``--repeats``) of the network stage, torch / onnxruntime / int8."""
+    """ms per crop (best of ``--repeats``) of the network stage, torch / onnxruntime / both int8s."""
     out = {}
     nets = {"checkpoint": ckpt, "resnet34": dataclasses.replace(
         ckpt, network=PRESETS["resnet34"], weights=build_network(PRESETS["resnet34"]).state_dict(), decode_levels=None)}
@@ -174,7 +182,9 @@ def network_stage(ckpt: Checkpoint, args: argparse.Namespace) -> dict:
         est_t = Estimator([template], device=args.device)
         data = export_pose_network(c)
         runs = {"torch": lambda x, e=est_t, o=c.obj_id: e.probabilities(e.networks[o], x)}
-        for kind, model in (("onnxruntime", data), ("onnxruntime_int8", quantize_int8(data))):
+        calibration = _calibration(args, c, 4 if name == "resnet34" else None)  # resnet34: seconds per crop
+        for kind, model in (("onnxruntime", data), ("onnxruntime_int8", quantize_int8(data)),
+                            ("onnxruntime_int8_static", quantize_int8_static(data, calibration))):
             net = OnnxPoseNetwork(model, threads=args.threads, device=args.ort_device)
             runs[kind] = net
         s, big = c.input_size, name == "resnet34"  # resnet34 on a CPU: about a second per crop, so fewer
@@ -185,24 +195,37 @@ def network_stage(ckpt: Checkpoint, args: argparse.Namespace) -> dict:
         res["crops"] = batch
         res["ratio_torch_over_onnxruntime"] = round(res["torch"] / res["onnxruntime"], 2)
         res["ratio_torch_over_int8"] = round(res["torch"] / res["onnxruntime_int8"], 2)
+        res["ratio_torch_over_int8_static"] = round(res["torch"] / res["onnxruntime_int8_static"], 2)
         res["backbone"] = c.network.backbone
         res["input_size"] = s
         out[name] = res
     return out
 
 
-def accuracy(args: argparse.Namespace, onnx_bytes: bytes) -> dict:
-    """ADD(-S) on the split with GT boxes: torch, onnxruntime, onnxruntime int8."""
+def _calibration(args: argparse.Namespace, ckpt: Checkpoint, count: int | None = None) -> np.ndarray:
+    """Static int8's calibration crops: ``--calibration-split``'s GT crops (never the timed / scored split)."""
+    from hccepose.inference.calibrate import calibration_crops
+
+    if args.calibration_split == args.split:
+        raise SystemExit("--calibration-split must differ from --split (no calibration on the scored split)")
+    return calibration_crops(args.dataset, args.calibration_split, ckpt.obj_id, ckpt.input_size, ckpt.crop_scale,
+                             count or args.calibration_crops, seed=args.seed)
+
+
+def accuracy(args: argparse.Namespace, onnx_bytes: bytes, int8_static: bytes) -> dict:
+    """ADD(-S) on the split with GT boxes: torch, onnxruntime, onnxruntime int8 (dynamic and static)."""
     from hccepose.evaluate.api import evaluate_results
     from hccepose.inference.predict import predict_split
 
     out: dict = {}
     with tempfile.TemporaryDirectory(prefix="hccepose-throughput-") as tmp:
-        for name in ("torch", "onnxruntime", "onnxruntime_int8"):
+        models = {"onnxruntime": onnx_bytes, "onnxruntime_int8": quantize_int8(onnx_bytes),
+                  "onnxruntime_int8_static": int8_static}
+        for name in ("torch", *models):
             if name == "torch":
                 est = Estimator.from_checkpoints([args.checkpoint], device=args.device, seed=args.seed)
             else:
-                model = onnx_bytes if name == "onnxruntime" else quantize_int8(onnx_bytes)
+                model = models[name]
                 est = Estimator([ObjectNetwork.from_onnx(OnnxPoseNetwork(model, threads=args.threads,
                                                                          device=args.ort_device))],
                                 runtime="onnxruntime", seed=args.seed)
@@ -210,45 +233,8 @@ def accuracy(args: argparse.Namespace, onnx_bytes: bytes) -> dict:
                                     estimator=est, progress=False, save_coords=False, threads=args.threads)
             scores = evaluate_results(args.dataset, args.split, summary.results_csv, with_vsd=False, progress=False)
             out[name] = {k: round(v, 4) for k, v in scores["add_s"].items()}
-    for name in ("onnxruntime", "onnxruntime_int8"):
+    for name in models:
         out[f"delta_{name}"] = {k: round(out[name][k] - out["torch"][k], 4) for k in out["torch"]}
-    return out
-
-
-_COLD = """
-import sys, time
-t0 = time.perf_counter()
-from hccepose.bop import BopDataset
-from hccepose.detect.boxes import GTBoxes
-from hccepose.inference.estimator import Estimator
-t1 = time.perf_counter()
-est = Estimator.from_checkpoints([sys.argv[1]])
-split = BopDataset(sys.argv[2]).split(sys.argv[3])
-sid = split.scene_ids[0]
-scene = split.scene(sid)
-im = scene.image_ids[0]
-image, K = scene.read_rgb(im), scene.camera(im).K
-boxes = GTBoxes(split, est.obj_ids).detections(sid, im)
-t2 = time.perf_counter()
-est.estimate(image, K, boxes)
-t3 = time.perf_counter()
-print(f"{t1 - t0} {t2 - t1} {t3 - t2}")
-"""
-
-
-def cold_start(args: argparse.Namespace) -> dict:
-    """A fresh process to the first image's poses, with an empty numba cache and then with the one it wrote."""
-    out = {}
-    with tempfile.TemporaryDirectory(prefix="hccepose-numba-") as cache:
-        env = {**os.environ, "NUMBA_CACHE_DIR": cache, "OMP_NUM_THREADS": str(args.threads)}
-        for name in ("empty_numba_cache", "numba_cache_written"):
-            t = time.perf_counter()
-            res = subprocess.run([sys.executable, "-c", _COLD, str(args.checkpoint), str(args.dataset), args.split],
-                                 env=env, capture_output=True, text=True, check=True)
-            total = time.perf_counter() - t
-            imports, load, first = (float(v) for v in res.stdout.split())
-            out[name] = {"total_s": round(total, 2), "imports_s": round(imports, 2), "load_s": round(load, 2),
-                         "first_estimate_s": round(first, 2)}
     return out
 
 
@@ -263,22 +249,27 @@ def main() -> None:
     p.add_argument("--images", type=int, default=20, help="images timed per configuration")
     p.add_argument("--batch-images", type=int, default=4, help="images per estimate_batch call")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--pnp-threads", type=int, help="PnP threads of torch and onnxruntime [--threads]")
     p.add_argument("--device", default="cpu")
     p.add_argument("--crop-batch", type=int, default=5)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=CONFIGS, help="configurations timed")
+    p.add_argument("--calibration-split", default="val", help="static int8's calibration split [val]")
+    p.add_argument("--calibration-crops", type=int, default=64)
     p.add_argument("--accuracy", action="store_true")
-    p.add_argument("--cold-start", action="store_true")
     p.add_argument("--skip-throughput", action="store_true", help="leave out gt_boxes and detector")
     p.add_argument("--skip-network", action="store_true", help="leave out the network stage part")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
+    args.pnp_threads = args.pnp_threads or args.threads
     args.checkpoint = resolve_checkpoint(args.checkpoint)
     ckpt = load_checkpoint(args.checkpoint)
     result: dict = {"load_start": _load(), "threads": args.threads, "device": args.device,
                     "checkpoint": str(args.checkpoint), "backbone": ckpt.network.backbone,
                     "input_size": ckpt.input_size, "dataset": str(args.dataset), "split": args.split,
-                    "images": args.images, "batch_images": args.batch_images, "torch": torch.__version__}
+                    "images": args.images, "batch_images": args.batch_images, "pnp_threads": args.pnp_threads,
+                    "torch": torch.__version__}
     import onnxruntime
 
     result["onnxruntime"] = onnxruntime.__version__
@@ -289,13 +280,14 @@ def main() -> None:
     data = export_pose_network(ckpt)
     template = ObjectNetwork(ckpt.obj_id, build_model(ckpt), ckpt.info, ckpt.scheme, ckpt.levels, ckpt.input_size,
                              ckpt.output_size, ckpt.crop_scale, ckpt.decode_levels)
-    onnx_model = OnnxPoseNetwork(data, threads=args.threads, device=args.ort_device)
+    int8_static = quantize_int8_static(data, _calibration(args, ckpt))
+    onnx_models = {name: OnnxPoseNetwork(model, threads=args.threads, device=args.ort_device)
+                   for name, model in (("onnxruntime", data), ("onnxruntime_int8_static", int8_static))}
     parts = {"network": None if args.skip_network else lambda: network_stage(ckpt, args),
-             "gt_boxes": None if args.skip_throughput else lambda: gt_box_throughput(args, template, onnx_model),
+             "gt_boxes": None if args.skip_throughput else lambda: gt_box_throughput(args, template, onnx_models),
              "detector": None if args.skip_throughput or args.detector is None else
-             lambda: detector_throughput(args, template, onnx_model),
-             "accuracy": (lambda: accuracy(args, data)) if args.accuracy else None,
-             "cold_start": (lambda: cold_start(args)) if args.cold_start else None}
+             lambda: detector_throughput(args, template, onnx_models),
+             "accuracy": (lambda: accuracy(args, data, int8_static)) if args.accuracy else None}
     for name, part in parts.items():
         if part is None:
             continue

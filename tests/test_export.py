@@ -123,3 +123,30 @@ def _pose_file(tmp_path: Path) -> Path:
     path = tmp_path / "lite.onnx"
     export.export_pose_network(load_checkpoint(CKPT), path)
     return path
+
+
+def test_static_int8_runs_int8_kernels_and_stays_close(tmp_path, exported):
+    """Static int8 from calibration crops: QLinearConv operators, the metadata kept and tagged, outputs near
+    float32's on the calibration crops' kind of input; bad calibration input is named."""
+    from tiny import tiny_dataset
+
+    from hccepose.inference.calibrate import calibration_crops
+
+    ckpt = load_checkpoint(CKPT)
+    ds = tiny_dataset(tmp_path / "ds", {"val": 1}, images_per_scene=3, width=96, height=72, distractors=0)
+    crops = calibration_crops(ds, "val", 1, ckpt.input_size, ckpt.crop_scale, count=8)
+    assert crops.dtype == np.uint8 and crops.shape == (3, ckpt.input_size, ckpt.input_size, 3)  # 3 images, 1 box
+    out = tmp_path / "int8s.onnx"
+    assert main(["export", "--checkpoint", str(CKPT), "--out", str(out), "--int8", "static", "--calibration",
+                 str(ds), "--calibration-crops", "8"]) == 0
+    ops = {n.op_type for n in onnx.load(out).graph.node}
+    assert "QLinearConv" in ops and "Conv" not in ops
+    q, f = OnnxPoseNetwork(out, threads=1), OnnxPoseNetwork(exported, threads=1)
+    assert q.metadata["quantization"] == "static-int8" and q.metadata["obj_id"] == f.metadata["obj_id"]
+    (mq, cq), (mf, cf) = q(crops), f(crops)
+    assert 0 < np.abs(cq - cf).mean() < 0.05 and np.abs(mq - mf).mean() < 0.05
+    with pytest.raises(ValueError, match="calibration must be uint8"):
+        export.quantize_int8_static(exported.read_bytes(), crops.astype(np.float32))
+    assert main(["export", "--checkpoint", str(CKPT), "--out", str(tmp_path / "x.onnx"), "--int8", "static"]) == 2
+    with pytest.raises(ValueError, match="no GT box of object 5"):
+        calibration_crops(ds, "val", 5, ckpt.input_size)

@@ -14,9 +14,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     which.add_argument("--checkpoint", help="a pose checkpoint file or run directory (best.pt)")
     which.add_argument("--detector", metavar="RUN", help="a detector run folder or detector.pt")
     parser.add_argument("--out", required=True, help="the ONNX file to write (.onnx)")
-    parser.add_argument("--int8", action="store_true",
-                        help="also apply onnxruntime's dynamic int8 quantisation (smaller; its accuracy cost is "
-                             "in the README)")
+    parser.add_argument("--int8", nargs="?", const="dynamic", choices=("dynamic", "static"),
+                        help="also quantise to int8 with onnxruntime: dynamic (weights only; slower than float32 "
+                             "on CPUs) or static (activations too, calibrated on --calibration's crops: faster on "
+                             "CPUs with int8 instructions) [dynamic]; the accuracy cost is in the README")
+    parser.add_argument("--calibration", metavar="DATASET",
+                        help="--int8 static: a BOP dataset whose --calibration-split GT boxes give the crops")
+    parser.add_argument("--calibration-split", default="val",
+                        help="the split to calibrate on (never the test split) [val]")
+    parser.add_argument("--calibration-crops", type=int, default=64, help="crops to calibrate on [64]")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
 
 
@@ -30,16 +36,31 @@ def run(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"--out: no such folder: {out.parent}")
     if args.detector is not None:
         return _export_detector(args, out)
+    if args.int8 == "static" and args.calibration is None:
+        raise ValueError("--int8 static needs --calibration DATASET (its --calibration-split GT crops)")
+    if args.calibration is not None and args.int8 != "static":
+        raise ValueError("--calibration is for --int8 static")
+    if args.calibration is not None and not Path(args.calibration).is_dir():
+        raise FileNotFoundError(f"--calibration: no such dataset folder: {args.calibration}")
+    if args.calibration_crops < 1:
+        raise ValueError(f"--calibration-crops must be >= 1, got {args.calibration_crops}")
     from hccepose.inference.estimator import resolve_checkpoint
     from hccepose.model.checkpoint import load_checkpoint
-    from hccepose.model.export import export_pose_network, pose_metadata, quantize_int8
+    from hccepose.model.export import export_pose_network, pose_metadata, quantize_int8, quantize_int8_static
 
     ckpt = load_checkpoint(resolve_checkpoint(args.checkpoint))
     data = export_pose_network(ckpt, None if args.int8 else out)
-    if args.int8:
+    if args.int8 == "dynamic":
         data = quantize_int8(data, out)
+    elif args.int8 == "static":
+        from hccepose.inference.calibrate import calibration_crops
+
+        crops = calibration_crops(args.calibration, args.calibration_split, ckpt.obj_id, ckpt.input_size,
+                                  ckpt.crop_scale, args.calibration_crops)
+        data = quantize_int8_static(data, crops, out)
     meta = pose_metadata(ckpt)
-    print(f"wrote {out} ({len(data) / 1e6:.1f} MB{', int8' if args.int8 else ''}): object {meta['obj_id']}, "
+    int8 = f", int8 {args.int8}" if args.int8 else ""
+    print(f"wrote {out} ({len(data) / 1e6:.1f} MB{int8}): object {meta['obj_id']}, "
           f"{meta['network']['backbone']} {meta['input_size']} -> {meta['output_size']}, "
           f"{meta['scheme']} {json.dumps(meta['levels'])} levels (decode {meta['decode_levels'] or 'all'})")
     return 0

@@ -22,10 +22,12 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import logging
 import warnings
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -116,6 +118,57 @@ def export_pose_network(ckpt: Checkpoint, out: str | Path | None = None) -> byte
     """The checkpoint's network as ONNX bytes with its metadata, also written atomically to ``out`` when given."""
     data = pose_onnx_bytes(build_model(ckpt, "cpu"), ckpt.input_size, ckpt.network.code_channels,
                            pose_metadata(ckpt))
+    if out is not None:
+        atomic_write_bytes(out, data)
+    return data
+
+
+def quantize_int8_static(model_bytes: bytes, calibration: np.ndarray, out: str | Path | None = None,
+                         batch: int = 16) -> bytes:
+    """onnxruntime's static int8 quantisation of an exported pose network: weights int8 per output channel,
+    activations uint8 with the ranges (min / max) that ``calibration`` crops reach (uint8 [N, S, S, 3], the
+    Estimator's crops of a validation split: never the test split), as QLinearConv / QLinearMatMul operators
+    (onnxruntime's int8 kernels). The metadata is kept, with ``"quantization": "static-int8"``. Written atomically
+    to ``out`` when given. ValueError when ``calibration`` is not uint8 crops of the network's input size."""
+    import tempfile
+
+    import onnx
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    src = onnx.load_from_string(model_bytes)
+    meta = {p.key: p.value for p in src.metadata_props}
+    record = json.loads(meta[METADATA_KEY]) if METADATA_KEY in meta else None
+    calibration = np.asarray(calibration)
+    s = None if record is None else record.get("input_size")
+    if calibration.dtype != np.uint8 or calibration.ndim != 4 or calibration.shape[3] != 3 or len(calibration) == 0 \
+            or (s is not None and calibration.shape[1:3] != (s, s)):
+        raise ValueError(f"calibration must be uint8 crops [N >= 1, {s}, {s}, 3], got {calibration.dtype} "
+                         f"{calibration.shape}")
+
+    class _Crops(CalibrationDataReader):
+        def __init__(self) -> None:
+            self.batches = iter(np.array_split(calibration, max(1, -(-len(calibration) // batch))))
+
+        def get_next(self) -> dict[str, np.ndarray] | None:
+            crops = next(self.batches, None)
+            return None if crops is None else {src.graph.input[0].name: np.ascontiguousarray(crops)}
+
+    with tempfile.TemporaryDirectory(prefix="hccepose-int8-") as tmp:
+        fp32, pre, int8 = Path(tmp) / "fp32.onnx", Path(tmp) / "pre.onnx", Path(tmp) / "int8.onnx"
+        fp32.write_bytes(model_bytes)
+        previous = logging.root.manager.disable
+        logging.disable(logging.WARNING)  # the quantiser warns on the root logger about every integer shape tensor
+        try:
+            quant_pre_process(str(fp32), str(pre))  # shape inference and graph clean-up, as onnxruntime advises
+            quantize_static(str(pre), str(int8), _Crops(), quant_format=QuantFormat.QOperator,
+                            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=True)
+        finally:
+            logging.disable(previous)
+        model = onnx.load(int8)
+    if record is not None:
+        set_metadata(model, {**record, "quantization": "static-int8"})
+    data = model.SerializeToString()
     if out is not None:
         atomic_write_bytes(out, data)
     return data
