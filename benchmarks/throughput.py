@@ -146,19 +146,37 @@ def gt_box_throughput(args: argparse.Namespace, template: ObjectNetwork, onnx_mo
 
 
 def detector_throughput(args: argparse.Namespace, template: ObjectNetwork, onnx_models: dict) -> dict:
-    """The loop with the detector: torch's for baseline and torch, its onnxruntime export for onnxruntime."""
-    from hccepose.detect.export import export_detector, load_onnx_detector
+    """The loop with the detector: torch's for baseline and torch, its onnxruntime export for onnxruntime, its
+    static int8 export (calibrated on ``--calibration-split``'s images) for onnxruntime_int8_static; and the COCO
+    box AP of the two exports on the whole split."""
+    from hccepose.detect.export import export_detector, load_onnx_detector, quantize_detector_static
+    from hccepose.detect.predictor import detect_split
+    from hccepose.evaluate.detections import coco_box_ap, split_gt_boxes
+    from hccepose.inference.calibrate import calibration_images
 
-    detectors = {"torch": Detector.from_checkpoint(args.detector, device=args.device, min_score=args.min_score),
-                 "onnxruntime": load_onnx_detector(export_detector(args.detector), threads=args.threads,
-                                                   device=args.ort_device, min_score=args.min_score)}
+    data = export_detector(args.detector)
+    int8 = quantize_detector_static(data, calibration_images(args.dataset, args.calibration_split,
+                                                             args.calibration_crops, seed=args.seed))
+    detectors = {"torch": Detector.from_checkpoint(args.detector, device=args.device, min_score=args.min_score)}
+    for name, model in (("onnxruntime", data), ("onnxruntime_int8_static", int8)):
+        detectors[name] = load_onnx_detector(model, threads=args.threads, device=args.ort_device,
+                                             min_score=args.min_score)
     items = _images(args.dataset, args.split, args.images)
-    out = {}
+    out: dict = {}
     for name, (est, per_call) in _estimators(template, onnx_models, 1, args).items():
         batch = per_call or args.batch_images
-        detector = detectors["onnxruntime" if est.runtime == "onnxruntime" else "torch"]
+        detector = detectors[name if name.startswith("onnxruntime") else "torch"]
         _run(est, items[:batch], None, batch, detector)
         out[name] = _run(est, items, None, batch, detector)
+    split = BopDataset(args.dataset).split(args.split)
+    keys = [(sid, im) for sid in split.scene_ids for im in split.scene(sid).image_ids]
+    gt = split_gt_boxes(split, detectors["torch"].obj_ids, images=keys)
+    for name in ("onnxruntime", "onnxruntime_int8_static"):
+        detector = load_onnx_detector(data if name == "onnxruntime" else int8, threads=args.threads,
+                                      device=args.ort_device)  # the default floor (0.05), as predict --detector
+        scores = coco_box_ap(gt, detect_split(detector, split, keys)[0])
+        out[f"box_ap_{name}"] = {k: round(float(v), 4) for k, v in dataclasses.asdict(scores).items()
+                                 if isinstance(v, (int, float))}
     return out
 
 

@@ -150,3 +150,33 @@ def test_static_int8_runs_int8_kernels_and_stays_close(tmp_path, exported):
     assert main(["export", "--checkpoint", str(CKPT), "--out", str(tmp_path / "x.onnx"), "--int8", "static"]) == 2
     with pytest.raises(ValueError, match="no GT box of object 5"):
         calibration_crops(ds, "val", 5, ckpt.input_size)
+
+
+def test_detector_static_int8_stays_near_float32(tmp_path):
+    """export --detector --int8 static: QLinearConv operators, the detector config kept, heatmaps near float32's
+    on images like the calibration ones."""
+    from tiny import tiny_dataset
+
+    from hccepose.detect.checkpoint import save_detector_checkpoint
+    from hccepose.detect.export import OnnxDetectorNet
+    from hccepose.detect.network import DetectorConfig, build_detector
+    from hccepose.inference.calibrate import calibration_images
+
+    cfg = DetectorConfig(obj_ids=(1,), neck_channels=16)
+    torch.manual_seed(0)
+    save_detector_checkpoint(tmp_path / "detector.pt", build_detector(cfg).eval(), cfg, step=3)
+    ds = tiny_dataset(tmp_path / "ds", {"val": 1}, images_per_scene=3, width=96, height=72, distractors=0)
+    fp32, int8 = tmp_path / "det.onnx", tmp_path / "det8.onnx"
+    assert main(["export", "--detector", str(tmp_path), "--out", str(fp32)]) == 0
+    assert main(["export", "--detector", str(tmp_path), "--out", str(int8), "--int8", "static", "--calibration",
+                 str(ds), "--calibration-crops", "3"]) == 0
+    assert "QLinearConv" in {n.op_type for n in onnx.load(int8).graph.node}
+    f, q = OnnxDetectorNet(fp32, threads=1), OnnxDetectorNet(int8, threads=1)
+    assert q.config == cfg and q.metadata["quantization"] == "static-int8"
+    from hccepose.detect.export import load_onnx_detector
+
+    x = load_onnx_detector(fp32)._input(calibration_images(ds, "val", 1)[0])[0]
+    (hf, df), (hq, dq) = f(x), q(x)
+    assert 0 < (torch.sigmoid(hq) - torch.sigmoid(hf)).abs().mean() < 0.05
+    assert ((dq - df).abs().mean() / df.abs().mean()) < 0.1
+    assert main(["export", "--detector", str(tmp_path), "--out", str(tmp_path / "x.onnx"), "--int8"]) == 2

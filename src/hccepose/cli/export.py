@@ -22,7 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="--int8 static: a BOP dataset whose --calibration-split GT boxes give the crops")
     parser.add_argument("--calibration-split", default="val",
                         help="the split to calibrate on (never the test split) [val]")
-    parser.add_argument("--calibration-crops", type=int, default=64, help="crops to calibrate on [64]")
+    parser.add_argument("--calibration-crops", type=int, default=64,
+                        help="crops (pose network) or images (--detector) to calibrate on [64]")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
 
 
@@ -34,8 +35,6 @@ def run(args: argparse.Namespace) -> int:
         raise FileExistsError(f"--out: {out} exists (give --overwrite to replace it)")
     if not out.parent.is_dir():
         raise FileNotFoundError(f"--out: no such folder: {out.parent}")
-    if args.detector is not None:
-        return _export_detector(args, out)
     if args.int8 == "static" and args.calibration is None:
         raise ValueError("--int8 static needs --calibration DATASET (its --calibration-split GT crops)")
     if args.calibration is not None and args.int8 != "static":
@@ -44,6 +43,8 @@ def run(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"--calibration: no such dataset folder: {args.calibration}")
     if args.calibration_crops < 1:
         raise ValueError(f"--calibration-crops must be >= 1, got {args.calibration_crops}")
+    if args.detector is not None:
+        return _export_detector(args, out)
     from hccepose.inference.estimator import resolve_checkpoint
     from hccepose.model.checkpoint import load_checkpoint
     from hccepose.model.export import export_pose_network, pose_metadata, quantize_int8, quantize_int8_static
@@ -67,10 +68,16 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _export_detector(args: argparse.Namespace, out: Path) -> int:
-    if args.int8:
-        raise ValueError("--int8 is for pose networks (--checkpoint)")
-    from hccepose.detect.export import export_detector
+    if args.int8 == "dynamic":
+        raise ValueError("--int8 dynamic is for pose networks (--checkpoint); the detector takes --int8 static")
+    from hccepose.detect.export import export_detector, quantize_detector_static
 
-    data = export_detector(args.detector, out)
-    print(f"wrote {out} ({len(data) / 1e6:.1f} MB): the detector of {args.detector}")
+    data = export_detector(args.detector, None if args.int8 else out)
+    if args.int8 == "static":
+        from hccepose.inference.calibrate import calibration_images
+
+        images = calibration_images(args.calibration, args.calibration_split, args.calibration_crops)
+        data = quantize_detector_static(data, images, out)
+    print(f"wrote {out} ({len(data) / 1e6:.1f} MB{', int8 static' if args.int8 else ''}): the detector of "
+          f"{args.detector}")
     return 0

@@ -11,6 +11,7 @@ Metadata (key ``hccepose``, JSON): ``format`` (:data:`DETECTOR_FORMAT`), ``versi
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,7 @@ from hccepose.core.onnxrt import open_session
 from hccepose.detect.checkpoint import checkpoint_path, load_detector_checkpoint
 from hccepose.detect.network import DetectorConfig, build_detector
 from hccepose.detect.predictor import Detector
-from hccepose.model.export import METADATA_KEY, onnx_bytes
+from hccepose.model.export import METADATA_KEY, onnx_bytes, quantize_static_onnx
 
 DETECTOR_FORMAT = "hccepose-onnx-detector"
 DETECTOR_EXPORT_VERSION = 1
@@ -44,6 +45,18 @@ def export_detector(path: str | Path, out: str | Path | None = None) -> bytes:
     if out is not None:
         atomic_write_bytes(out, data)
     return data
+
+
+def quantize_detector_static(model_bytes: bytes, images: Sequence[np.ndarray], out: str | Path | None = None
+                             ) -> bytes:
+    """Static int8 (:func:`hccepose.model.export.quantize_static_onnx`) of an exported detector, calibrated on
+    whole uint8 RGB images (of a training or validation split, never the scored one), resized and padded as
+    :meth:`Detector.detect` does. ValueError when no image is given."""
+    if not images:
+        raise ValueError("quantize_detector_static needs at least one calibration image")
+    detector = load_onnx_detector(model_bytes)
+    batches = [detector._input(np.asarray(image))[0].numpy() for image in images]  # detect()'s input
+    return quantize_static_onnx(model_bytes, batches, out)
 
 
 class OnnxDetectorNet:

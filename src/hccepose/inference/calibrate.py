@@ -1,5 +1,6 @@
-"""Crops to calibrate an int8 network on (``hccepose export --int8 static``): the Estimator's input crops
-(``core.geometry.square_crop`` of the GT boxes, ``core.crops.warp_image``) of a split's images. Calibrate on a
+"""What an int8 network is calibrated on (``hccepose export --int8 static``): for a pose network the Estimator's
+input crops (``core.geometry.square_crop`` of the GT boxes, ``core.crops.warp_image``) of a split's images, for the
+detector the images themselves. Calibrate on a
 training or validation split, never on the split that the quantised network is scored on."""
 
 from __future__ import annotations
@@ -38,3 +39,16 @@ def calibration_crops(dataset: str | Path, split: str, obj_id: int, input_size: 
     if not crops:
         raise ValueError(f"{dataset}: split {split!r} has no GT box of object {obj_id} to calibrate on")
     return np.stack(crops)
+
+
+def calibration_images(dataset: str | Path, split: str, count: int = 64, seed: int = 0) -> list[np.ndarray]:
+    """Up to ``count`` of the split's images (uint8 RGB), in a seeded random order: a detector's calibration
+    inputs. ValueError naming the split when it has no image."""
+    if count < 1:
+        raise ValueError(f"count must be >= 1, got {count}")
+    bop_split = BopDataset(dataset).split(split)
+    keys = [(sid, im) for sid in bop_split.scene_ids for im in bop_split.scene(sid).image_ids]
+    if not keys:
+        raise ValueError(f"{dataset}: split {split!r} has no image to calibrate on")
+    order = np.random.default_rng(seed).permutation(len(keys))[:count]
+    return [bop_split.scene(keys[k][0]).read_rgb(keys[k][1]) for k in order]

@@ -24,6 +24,7 @@ import io
 import json
 import logging
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -123,13 +124,12 @@ def export_pose_network(ckpt: Checkpoint, out: str | Path | None = None) -> byte
     return data
 
 
-def quantize_int8_static(model_bytes: bytes, calibration: np.ndarray, out: str | Path | None = None,
-                         batch: int = 16) -> bytes:
-    """onnxruntime's static int8 quantisation of an exported pose network: weights int8 per output channel,
-    activations uint8 with the ranges (min / max) that ``calibration`` crops reach (uint8 [N, S, S, 3], the
-    Estimator's crops of a validation split: never the test split), as QLinearConv / QLinearMatMul operators
-    (onnxruntime's int8 kernels). The metadata is kept, with ``"quantization": "static-int8"``. Written atomically
-    to ``out`` when given. ValueError when ``calibration`` is not uint8 crops of the network's input size."""
+def quantize_static_onnx(model_bytes: bytes, batches: Sequence[np.ndarray], out: str | Path | None = None) -> bytes:
+    """onnxruntime's static int8 quantisation of an exported model (a pose network's or the detector's):
+    weights int8 per output channel, activations uint8 with the ranges (min / max) that the calibration inputs
+    ``batches`` (each a value of the model's one input) reach, as QLinearConv / QLinearMatMul operators
+    (onnxruntime's int8 kernels). The hccepose metadata is kept, with ``"quantization": "static-int8"``. Written
+    atomically to ``out`` when given."""
     import tempfile
 
     import onnx
@@ -138,21 +138,15 @@ def quantize_int8_static(model_bytes: bytes, calibration: np.ndarray, out: str |
 
     src = onnx.load_from_string(model_bytes)
     meta = {p.key: p.value for p in src.metadata_props}
-    record = json.loads(meta[METADATA_KEY]) if METADATA_KEY in meta else None
-    calibration = np.asarray(calibration)
-    s = None if record is None else record.get("input_size")
-    if calibration.dtype != np.uint8 or calibration.ndim != 4 or calibration.shape[3] != 3 or len(calibration) == 0 \
-            or (s is not None and calibration.shape[1:3] != (s, s)):
-        raise ValueError(f"calibration must be uint8 crops [N >= 1, {s}, {s}, 3], got {calibration.dtype} "
-                         f"{calibration.shape}")
+    name = src.graph.input[0].name
 
-    class _Crops(CalibrationDataReader):
+    class _Inputs(CalibrationDataReader):
         def __init__(self) -> None:
-            self.batches = iter(np.array_split(calibration, max(1, -(-len(calibration) // batch))))
+            self.batches = iter(batches)
 
         def get_next(self) -> dict[str, np.ndarray] | None:
-            crops = next(self.batches, None)
-            return None if crops is None else {src.graph.input[0].name: np.ascontiguousarray(crops)}
+            value = next(self.batches, None)
+            return None if value is None else {name: np.ascontiguousarray(value)}
 
     with tempfile.TemporaryDirectory(prefix="hccepose-int8-") as tmp:
         fp32, pre, int8 = Path(tmp) / "fp32.onnx", Path(tmp) / "pre.onnx", Path(tmp) / "int8.onnx"
@@ -161,17 +155,35 @@ def quantize_int8_static(model_bytes: bytes, calibration: np.ndarray, out: str |
         logging.disable(logging.WARNING)  # the quantiser warns on the root logger about every integer shape tensor
         try:
             quant_pre_process(str(fp32), str(pre))  # shape inference and graph clean-up, as onnxruntime advises
-            quantize_static(str(pre), str(int8), _Crops(), quant_format=QuantFormat.QOperator,
+            quantize_static(str(pre), str(int8), _Inputs(), quant_format=QuantFormat.QOperator,
                             activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=True)
         finally:
             logging.disable(previous)
         model = onnx.load(int8)
-    if record is not None:
-        set_metadata(model, {**record, "quantization": "static-int8"})
+    if METADATA_KEY in meta:
+        set_metadata(model, {**json.loads(meta[METADATA_KEY]), "quantization": "static-int8"})
     data = model.SerializeToString()
     if out is not None:
         atomic_write_bytes(out, data)
     return data
+
+
+def quantize_int8_static(model_bytes: bytes, calibration: np.ndarray, out: str | Path | None = None,
+                         batch: int = 16) -> bytes:
+    """:func:`quantize_static_onnx` of an exported pose network, calibrated on ``calibration`` crops (uint8
+    [N, S, S, 3], the Estimator's crops of a validation split: never the test split), ``batch`` at a time.
+    ValueError when ``calibration`` is not uint8 crops of the network's input size."""
+    import onnx
+
+    meta = {p.key: p.value for p in onnx.load_from_string(model_bytes).metadata_props}
+    s = json.loads(meta[METADATA_KEY]).get("input_size") if METADATA_KEY in meta else None
+    calibration = np.asarray(calibration)
+    if calibration.dtype != np.uint8 or calibration.ndim != 4 or calibration.shape[3] != 3 or len(calibration) == 0 \
+            or (s is not None and calibration.shape[1:3] != (s, s)):
+        raise ValueError(f"calibration must be uint8 crops [N >= 1, {s}, {s}, 3], got {calibration.dtype} "
+                         f"{calibration.shape}")
+    batches = np.array_split(calibration, max(1, -(-len(calibration) // batch)))
+    return quantize_static_onnx(model_bytes, batches, out)
 
 
 def quantize_int8(model_bytes: bytes, out: str | Path | None = None) -> bytes:
