@@ -23,11 +23,13 @@ and the full-image intrinsics K. The steps, one module each:
    error (each point's distance from its pixel's ray), which is unbiased when the errors are in the predicted
    3D points. ``marginal``: two rounds of iteratively reweighted least squares with the Cauchy loss, its scale
    from the residuals' median (errors under the largest threshold), and, from the same hypothesis, the
-   ``count`` refinement; the pose with the higher marginalised score over all scored points is kept
-   (``refined_by``). ``count``: two rounds of least squares on the inliers at ``threshold_px``.
+   ``count`` refinement (on a subset of at most ``SUBSET_POINTS`` points); the pose with the higher
+   marginalised score over all scored points is kept (``refined_by``). ``count``: two rounds of least squares
+   on the inliers at ``threshold_px``.
 
 The result reports the inliers at ``threshold_px`` of the final pose and the confidence of
-:func:`~hccepose.pnp.confidence.pose_confidence` (the share of usable pixels the pose explains, in [0, 1]). A pose
+:func:`~hccepose.pnp.confidence.pose_confidence` (the share of usable pixels the pose explains, lowered by the
+pose's expected spread, in [0, 1]). A pose
 whose confidence is below ``min_confidence`` (default ``MIN_CONFIDENCE``) is returned with ``success=False``
 (R, t kept, ``reason`` saying so). Never raises on bad *data* (fewer than 6 usable pixels, NaN coordinates,
 degenerate points): it returns ``PnPResult(success=False, reason=...)`` with NaN R, t. Bad *arguments* (shapes,
@@ -273,13 +275,15 @@ def _refine_inliers(R, t, K, xyz, uv, threshold_px, refine_error, tol: float = 1
 
 
 def _refine_best(R, t, K, xyz, uv, sub, threshold_px, refine_error) -> tuple[np.ndarray, np.ndarray, float, str]:
-    """Both refinements from the hypothesis, :func:`_refine_robust` and :func:`_refine_inliers`; the pose with the
-    higher marginalised score over all scored points wins (the robust fit is the better one under Gaussian-like
-    noise wider than the threshold, the inlier fit under a network's structured errors: benchmarks/pnp.py and a
-    trained network's test split)."""
+    """Both refinements from the hypothesis, :func:`_refine_robust` and :func:`_refine_inliers` (on the subset
+    ``sub``: all points of a mask of up to 1,024 pixels); the pose with the higher marginalised score over all
+    scored points wins (the robust fit is the better one under Gaussian-like noise wider than the threshold, the
+    inlier fit under a network's structured errors at times: benchmarks/pnp.py and benchmarks/pnp_on_demo.py).
+    Started from the robust pose, the inlier fit won on the score under Gaussian noise with a biased depth."""
     rays = pixel_rays(K, uv) if refine_error == "object" else None
     R_r, t_r, sigma = _refine_robust(R, t, K, xyz, uv, sub, threshold_px, refine_error, rays)
-    R_i, t_i = _refine_inliers(R, t, K, xyz, uv, threshold_px, refine_error, REFINE_TOL, rays)
+    R_i, t_i = _refine_inliers(R, t, K, xyz[sub], uv[sub], threshold_px, refine_error, REFINE_TOL,
+                               None if rays is None else rays[sub])
     scores, _ = marginal_scores(np.stack([R_r, R_i]), np.stack([t_r, t_i]), K, xyz, uv, threshold_px * TAU_LADDER,
                                 threshold_px)
     if scores[1] > scores[0]:
