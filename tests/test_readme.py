@@ -23,6 +23,9 @@ TINY = {
 EXTRA = {
     "synth": ["--width", "160", "--height", "120", "--distractors", "1", "--no-progress"],
     "train": ["--preset", "small", "--workers", "0", "--device", "cpu", "--no-progress", "--input-size", "64"],
+    "ablate": ["--recipe", "cpu", "--preset", "small", "--input-size", "32", "--batch-size", "2", "--iterations",
+               "2", "--study", "weighting", "--seeds", "1", "--no-vsd", "--threads", "1", "--jobs", "1",
+               "--device", "cpu"],
     "demo": ["--iterations", "3", "--detector-iterations", "2", "--train-scenes", "1", "--val-scenes", "1",
              "--test-scenes", "1", "--images-per-scene", "2",
              "--test-images-per-scene", "2", "--width", "160", "--height", "120", "--batch-size", "2",
