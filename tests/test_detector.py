@@ -18,7 +18,7 @@ from hccepose.detect.boxes import BoxDetection
 from hccepose.detect.checkpoint import load_detector_checkpoint, save_detector_checkpoint
 from hccepose.detect.files import load_any_detections, select_for_targets
 from hccepose.detect.network import build_detector, load_pretrained_backbone, preset_config
-from hccepose.detect.predictor import Detector, DetectorSource, keep_top_k_per_object
+from hccepose.detect.predictor import Detector, DetectorSource, keep_top_k_per_object, merge_flipped
 from hccepose.detect.targets import cell_centres, decode_boxes, detection_loss, encode_targets
 from hccepose.evaluate.detections import GTImage, coco_box_ap
 
@@ -75,6 +75,34 @@ def test_decode_votes_over_the_peak_neighbourhood():
     own, _, _ = decode_boxes(torch.logit(heat), torch.from_numpy(dist).float()[None], stride, top_k=2,
                              vote_window=1)[0]
     np.testing.assert_allclose(own, boxes[:, [2, 0], [3, 0]].T, atol=1e-4)
+
+
+def test_flip_merge_makes_the_detector_mirror_exact():
+    """merge_flipped of an output and its own mirror gives the output back; with ``flip`` a detector (random
+    weights, which are not mirror-symmetric) finds on the mirrored image the mirrored boxes with the same
+    scores, and its output differs from the plain detector's."""
+    torch.manual_seed(0)
+    heat, dist = torch.randn(1, 2, 5, 8), torch.rand(1, 4, 5, 8) * 10
+    mirror_dist = torch.flip(dist, dims=[3])[:, [2, 1, 0, 3]]
+    h, d = merge_flipped(torch.cat([heat, torch.flip(heat, dims=[3])]), torch.cat([dist, mirror_dist]))
+    np.testing.assert_allclose(torch.sigmoid(h), torch.sigmoid(heat), atol=1e-6)
+    np.testing.assert_allclose(d, dist, atol=1e-5)
+
+    cfg = preset_config("cpu", [1, 2])
+    net = build_detector(cfg)
+    with torch.no_grad():
+        net.heat[-1].bias.fill_(0.0)  # scores around 0.5, so peaks pass min_score
+    image = np.random.default_rng(0).integers(0, 256, (96, 128, 3), dtype=np.uint8)  # 48x64 at scale 0.5: no padding
+    flipped = Detector(net, cfg, min_score=0.3, max_dets=15, flip=True)
+    a, b = flipped.detect(image), flipped.detect(np.ascontiguousarray(image[:, ::-1]))
+    assert len(a) == len(b) > 3
+    key = lambda d: (d.obj_id, round(d.score, 5))  # noqa: E731
+    for da, db in zip(sorted(a, key=key), sorted(b, key=key)):
+        assert (da.obj_id, da.score) == (db.obj_id, pytest.approx(db.score, abs=1e-6))
+        x, y, w, hh = da.bbox
+        np.testing.assert_allclose(db.bbox, (128 - x - w, y, w, hh), atol=1e-3)
+    plain = Detector(net, cfg, min_score=0.3, max_dets=15).detect(image)
+    assert sorted(d.score for d in plain) != pytest.approx(sorted(d.score for d in a), abs=1e-4)
 
 
 def _gt() -> list[GTImage]:

@@ -43,6 +43,7 @@ class DemoConfig:
     object: str | None = None  # built-in object name; None: the default asymmetric one
     iterations: int = 4000  # pose training steps (the cpu recipe's network)
     detector_iterations: int = 1000  # detector training steps (its cpu preset)
+    detector_flip: bool = True  # the detector also sees each image mirrored (Detector's flip)
     minutes: float | None = None  # an optional time budget for the pose training (stops at the earlier end)
     train_scenes: int = 40
     val_scenes: int = 4
@@ -204,7 +205,7 @@ def detect_and_score(cfg: DemoConfig, dataset: Path, detector_dir: Path, out_fil
     bop = BopDataset(dataset)
     split = bop.split(cfg.score_split)
     keys = sorted({(t.scene_id, t.im_id) for t in default_targets(bop, cfg.score_split)})
-    detector = Detector.from_checkpoint(detector_dir, device=cfg.device)
+    detector = Detector.from_checkpoint(detector_dir, device=cfg.device, flip=cfg.detector_flip)
     dets, empty = detect_split(detector, split, keys)
     save_detections(out_file, dets)
     scores = coco_box_ap(split_gt_boxes(split, None, 0.1, keys), dets).to_dict()

@@ -20,6 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"pose training steps [{d.iterations}]")
     parser.add_argument("--detector-iterations", type=int, default=d.detector_iterations,
                         help=f"detector training steps [{d.detector_iterations}]")
+    parser.add_argument("--no-detector-flip", dest="detector_flip", action="store_false",
+                        help="detect on each image only, not also on its mirror (half the detector time, lower AP)")
     parser.add_argument("--minutes", type=float, default=None,
                         help="also a time budget for the pose training (stops at the earlier end; the scores then "
                              "depend on the machine's speed)")
@@ -45,7 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     cfg = DemoConfig(out=args.out, object=args.object, iterations=args.iterations,
-                     detector_iterations=args.detector_iterations, minutes=args.minutes,
+                     detector_iterations=args.detector_iterations, detector_flip=args.detector_flip,
+                     minutes=args.minutes,
                      score_split=args.score_split, fresh=args.fresh, device=args.device, seed=args.seed,
                      workers=args.workers, loader_workers=args.loader_workers, threads=args.threads,
                      **{name: getattr(args, name) for name in SIZE_FIELDS})

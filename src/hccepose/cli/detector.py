@@ -61,6 +61,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="keep these objects (the detector must know them) [the detector's objects]")
     p.add_argument("--min-score", dest="min_score", type=fraction, default=0.05, help="[0.05]")
     p.add_argument("--top-k", dest="top_k", type=positive_int, help="at most K detections per object and image")
+    p.add_argument("--flip", action="store_true",
+                   help="also run the mirrored image and average both (better boxes, twice the network time)")
     p.add_argument("--targets", action="store_true",
                    help="BOP19 protocol: only the target images, and per image and object as many detections as "
                         "test_targets_bop19.json's inst_count, best first")
@@ -124,7 +126,7 @@ def _predict(args: argparse.Namespace) -> int:
     check_plain_name(args.split, "--split")
     dataset = BopDataset(args.dataset)
     detector = Detector.from_checkpoint(args.checkpoint, device=args.device, min_score=args.min_score,
-                                        top_k=args.top_k)
+                                        top_k=args.top_k, flip=args.flip)
     known = set(dataset.models_info)
     if args.obj_ids:
         detector.check_objects(args.obj_ids)

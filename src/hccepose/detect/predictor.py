@@ -37,16 +37,27 @@ def keep_top_k_per_object(dets: Sequence[BoxDetection], top_k: int | None) -> li
     return out
 
 
+def merge_flipped(heat_logits: torch.Tensor, dist: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The outputs of a batch [image, its left-right mirror] ([2, K, h, w], [2, 4, h, w]) -> one output
+    ([1, K, h, w] logits of the mean probability, [1, 4, h, w] mean distances): the mirror's maps are flipped
+    back and its left / right distances swapped. Exact on a padded input, whose width is whole cells."""
+    mirror_heat = torch.flip(heat_logits[1:2], dims=[3])
+    mirror_dist = torch.flip(dist[1:2], dims=[3])[:, [2, 1, 0, 3]]
+    p = (torch.sigmoid(heat_logits[:1].float()) + torch.sigmoid(mirror_heat.float())) / 2
+    return torch.logit(p.clamp(1e-6, 1 - 1e-6)), (dist[:1].float() + mirror_dist.float()) / 2
+
+
 class Detector:
     """A detector network with its config: image (uint8 RGB HxWx3) -> boxes in image pixels (BOP [x, y, w, h]).
 
     ``min_score``: detections below it are dropped; ``top_k``: at most this many per object; ``max_dets``:
-    heatmap peaks read per image before those filters.
+    heatmap peaks read per image before those filters; ``flip``: also run the mirrored image (in the same
+    batch) and average both outputs (:func:`merge_flipped`): better boxes for twice the network's work.
     """
 
     def __init__(self, net: CentreBoxNet, cfg: DetectorConfig, device: str | torch.device = "cpu",
                  min_score: float = 0.05, top_k: int | None = None, max_dets: int = 100,
-                 name: str = "detector") -> None:
+                 name: str = "detector", flip: bool = False) -> None:
         if not 0.0 <= min_score <= 1.0:
             raise ValueError(f"min_score must be in [0, 1], got {min_score}")
         if top_k is not None and top_k < 1:
@@ -54,6 +65,7 @@ class Detector:
         self.device = torch.device(device)
         self.net = net.to(self.device, memory_format=torch.channels_last).eval()
         self.cfg, self.min_score, self.top_k, self.max_dets, self.name = cfg, min_score, top_k, max_dets, name
+        self.flip = bool(flip)
         self.last_time_s = 0.0
 
     @classmethod
@@ -98,7 +110,10 @@ class Detector:
             raise ValueError(f"detect: image must be uint8 HxWx3 RGB, got {image.dtype} {image.shape}")
         t0 = time.perf_counter()
         x, fx, fy = self._input(image)
-        heat, dist = self.net(x)
+        if self.flip:
+            heat, dist = merge_flipped(*self.net(torch.cat([x, torch.flip(x, dims=[3])])))
+        else:
+            heat, dist = self.net(x)
         boxes, scores, classes = decode_boxes(heat, dist, self.cfg.stride, self.max_dets, self.min_score)[0]
         h, w = image.shape[:2]
         boxes = boxes * np.array([fx, fy, fx, fy])
