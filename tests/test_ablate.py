@@ -157,11 +157,11 @@ def test_strategy_variants_share_the_network_and_differ_in_one_setting(dataset, 
     ours = read_results_csv(pred / "thr3" / "seed0" / "predictions" / fresh.results_csv.name)
     theirs = read_results_csv(fresh.results_csv)
     assert [(r.R.tolist(), r.t.tolist()) for r in ours] == [(r.R.tolist(), r.t.tolist()) for r in theirs]
-    # the same study on given networks (one per seed): the trained one twice gives its scores twice
-    given = runner.run_ablation(_cfg(dataset, tmp_path / "given", studies="strategy", checkpoints=(str(ckpt),) * 2))
+    # the same study on a given network: the trained one gives the trained run's scores
+    given = runner.run_ablation(_cfg(dataset, tmp_path / "given", studies="strategy", checkpoints=(str(ckpt),)))
     trained = json.loads((out / "ablation.json").read_text())["studies"]["strategy"]["arms"]
     for ours_arm, their_arm in zip(given["studies"]["strategy"]["arms"], trained):
-        assert list(ours_arm["per_seed"].values()) == [their_arm["per_seed"]["0"]] * 2
+        assert ours_arm["per_seed"] == their_arm["per_seed"]
     with pytest.raises(ValueError, match="only --study strategy"):
         runner.run_ablation(_cfg(dataset, tmp_path / "bad", studies="codec", checkpoints=(str(ckpt),)))
 
@@ -200,6 +200,9 @@ def test_a_killed_ablation_continues_where_it_stopped(dataset, tmp_path, monkeyp
     summary = runner.run_ablation(_cfg(dataset, out, studies="weighting", seeds=1, resume=True))
     assert summary["complete"]
     assert calls["train"] == 1  # only the stopped one: the two finished networks and their predictions were reused
+    unit = {u["network"]: u for u in summary["run"]["units"]}["hcce-h3"]
+    assert unit["training"] == {"cached": False, "resumed": True, "steps": 4, "seconds": unit["training"]["seconds"]}
+    # (that a resumed run equals an uninterrupted one bit for bit is test_train.py's test_resume_equals_uninterrupted)
     resumed = load_checkpoint(stopped / "last.pt")
     assert resumed.step == 4
     saved = {n: _flat(yaml.safe_load((out / "networks" / n / "seed0" / "config.yaml").read_text()))
@@ -222,11 +225,3 @@ def test_a_killed_ablation_continues_where_it_stopped(dataset, tmp_path, monkeyp
     again = runner.run_ablation(_cfg(dataset, out, studies="weighting", seeds=1))
     assert {r["name"]: r["per_seed"] for r in again["studies"]["weighting"]["arms"]} == \
         {n: r["per_seed"] for n, r in rows.items()}
-    # bit for bit the network an uninterrupted run trains
-    from hccepose.ablate.runner import base_settings, train_config
-
-    ref = real_train(train_config(base_settings(cfg, 4), "hcce-h3", 0, tmp_path / "ref", "cpu")
-                     .replace(checkpoint_interval=2))
-    reference = load_checkpoint(ref.last_checkpoint)
-    for name, w in reference.weights.items():
-        assert np.array_equal(w.numpy(), resumed.weights[name].numpy()), name
