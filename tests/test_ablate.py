@@ -225,3 +225,7 @@ def test_a_killed_ablation_continues_where_it_stopped(dataset, tmp_path, monkeyp
     again = runner.run_ablation(_cfg(dataset, out, studies="weighting", seeds=1))
     assert {r["name"]: r["per_seed"] for r in again["studies"]["weighting"]["arms"]} == \
         {n: r["per_seed"] for n, r in rows.items()}
+    report = runner.run_ablation(_cfg(dataset, out, studies="weighting", seeds=1, report_only=True))
+    assert report["studies"] == again["studies"]
+    with pytest.raises(FileNotFoundError, match="plan.json"):
+        runner.run_ablation(_cfg(dataset, tmp_path / "none", studies="weighting", report_only=True))
