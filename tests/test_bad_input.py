@@ -285,6 +285,15 @@ CASES = [
     Case("export nothing to export", "export --out {case}/m.onnx", words=("--checkpoint", "--detector")),
     Case("export detector garbage", "export --detector {base}/junk.bin --out {case}/d.onnx", words=("junk.bin",)),
     Case("export detector int8", "export --detector {base}/junk.bin --out {case}/d.onnx --int8", words=("--int8",)),
+    Case("ablate dataset missing", "ablate --dataset {case}/none --out {out}", words=("--dataset", "none")),
+    Case("ablate study unknown", "ablate --dataset {base}/ds --study codecs --out {out}", words=("--study", "codecs")),
+    Case("ablate no training split", "ablate --dataset {base}/ds --out {out}", words=("--train-split", "train_pbr")),
+    Case("ablate checkpoints beyond strategy", "ablate --dataset {base}/ds --train-split test --val-split none "
+         "--study codec --checkpoints {base}/junk.bin --out {out}", words=("--checkpoints", "--study strategy")),
+    Case("ablate iterations and minutes", "ablate --dataset {base}/ds --iterations 5 --minutes 2 --out {out}",
+         words=("--minutes", "not allowed")),
+    Case("ablate report without a plan", "ablate --dataset {base}/ds --train-split test --val-split none "
+         "--report-only --out {out}", words=("--report-only", "plan.json")),
     Case("predict onnx file with torch", PRED.replace("{base}/junk.bin", "{case}/user/m.onnx"),
          words=("m.onnx", "--runtime onnxruntime"), setup=_user_folder("user", "m.onnx")),
     Case("predict onnx junk", PRED.replace("{base}/junk.bin", "{case}/user/m.onnx") + " --runtime onnxruntime",
