@@ -24,8 +24,11 @@ and of the whole estimate (crop, network, decode, PnP), in ms.
 
 Usage (what the README reports)::
 
-    python benchmarks/shared_network.py --data /tmp/shared_data --out /tmp/shared_bench --steps 500 \\
-        --seeds 0 1 --same-total-seeds 0 --threads 1
+    python benchmarks/shared_network.py --data /tmp/shared_data --out /tmp/shared_bench --steps 300 --seeds 0 \\
+        --threads 1 --pretrained /tmp/shared_data/trunk_demo_s0.pt --conditionings film
+
+(``--pretrained``: the trunk weights of the demo's drill network, README; from random weights a few hundred steps
+learn almost nothing.) ``--same-total-seeds``: the seeds that also train shared_same_total.
 """
 
 from __future__ import annotations
