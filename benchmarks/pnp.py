@@ -62,6 +62,14 @@ Measured 2026-12-16, second round (``python benchmarks/pnp.py --seed 0`` / ``--s
 fit about 6 mm towards the camera (-0.3 mm without the border flips). Before the inlier refinement was added
 beside the robust one (same day): ``--mask-pixels 2000 / 8000 / 16000`` bfu 1.000 / 1.000 / 1.000, peer
 0.967 / 0.983 / 1.000, bfu / peer CPU 0.45 / 0.33 / 0.30; ``--outliers 0.3`` bfu 1.000, peer 0.940.
+
+Measured 2026-12-16, third round (``python benchmarks/pnp.py --seed 0`` / ``--seed 1``, 2-core machine at load
+11-13; the numba LM loop, the exact nearest-neighbour sweep for d_bar, the confidence's pose-spread factor, the
+adaptive stop off by default): ADD(-S) recall at 1.5 / 2 / 4 px bfu 0.997 / 0.997 / 1.000 (1.000 / 1.000 /
+1.000), bfu_count 0.930 / 0.963 / 1.000 (0.943 / 0.957 / 1.000), peer 0.967 / 0.977 / 0.997 (0.970 / 0.977 /
+0.993). Median CPU ms bfu 4.75 / 4.70 / 4.73 (4.77 / 4.82 / 4.87), peer 18.3 / 18.4 / 15.0 (18.2 / 18.3 / 15.9):
+bfu / peer 0.260 / 0.255 / 0.315 (0.262 / 0.264 / 0.306). Confidence pooled: AUC 0.941 (0.906), 34 (30) wrong
+poses of 4,500; degenerate catalogue 0 of 11 success.
 """
 
 from __future__ import annotations
