@@ -139,7 +139,7 @@ def setup_shared_run(cfg: TrainConfig, obj_ids: list[int], conditioning: str, ct
                      t_start: float) -> SharedRun:
     """As :func:`hccepose.train.run.setup_run`, for every object of ``obj_ids``."""
     device = resolve_device(cfg.run.device, ctx.local_rank)
-    threads = thread_governor(cfg.run.threads, device)
+    threads = thread_governor(cfg.run.threads, device, cfg.data.workers)
     net_cfg = network_config(cfg)
     if ctx.main:
         Path(cfg.run.out).mkdir(parents=True, exist_ok=True)
