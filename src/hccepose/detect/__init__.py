@@ -3,8 +3,7 @@ project's own detector (:mod:`.network`, :mod:`.targets`, :mod:`.predictor`, :mo
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from hccepose.core.lazy import lazy_exports
 
 #: public name -> the submodule defining it, imported on first use (``import hccepose.X.sub`` does not
 #: import the others: the submodules that need no torch stay torch-free)
@@ -31,13 +30,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _EXPORTS:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -51,8 +51,30 @@ class ResumeState:
     world_size: int = 1
 
 
+class _NetworkShape:
+    """The codec and sizes a checkpoint's network was built with (its ``network``: a NetworkConfig)."""
+
+    network: NetworkConfig
+
+    @property
+    def scheme(self) -> str:
+        return self.network.scheme
+
+    @property
+    def levels(self) -> int:
+        return self.network.levels
+
+    @property
+    def input_size(self) -> int:
+        return self.network.input_size
+
+    @property
+    def output_size(self) -> int:
+        return self.network.output_size
+
+
 @dataclass(eq=False)
-class Checkpoint:
+class Checkpoint(_NetworkShape):
     """A trained network for one object (see the module docstring for the file's keys).
 
     ``network``: the NetworkConfig it was built with (its ``pretrained`` path is not used to rebuild it);
@@ -74,22 +96,6 @@ class Checkpoint:
     resume: ResumeState | None = None
     version: int = CHECKPOINT_VERSION
     source: str = "checkpoint"
-
-    @property
-    def scheme(self) -> str:
-        return self.network.scheme
-
-    @property
-    def levels(self) -> int:
-        return self.network.levels
-
-    @property
-    def input_size(self) -> int:
-        return self.network.input_size
-
-    @property
-    def output_size(self) -> int:
-        return self.network.output_size
 
     def to_dict(self) -> dict[str, Any]:
         """The dict :func:`save_checkpoint` writes (current version)."""
@@ -156,7 +162,7 @@ def _weights(raw: dict[str, Any]) -> dict[str, torch.Tensor]:
 
 
 @dataclass(eq=False)
-class SharedCheckpoint:
+class SharedCheckpoint(_NetworkShape):
     """A trained network for several objects (``hccepose train --obj-ids ... --shared``).
 
     On disk: ``format`` (``"hccepose-shared-checkpoint"``), ``version``, ``obj_ids`` (the network's object
@@ -189,22 +195,6 @@ class SharedCheckpoint:
         if set(self.infos) != set(self.obj_ids):
             raise ValueError(f"checkpoint {self.source}: model_info for objects {sorted(self.infos)}, but obj_ids "
                              f"are {self.obj_ids}")
-
-    @property
-    def scheme(self) -> str:
-        return self.network.scheme
-
-    @property
-    def levels(self) -> int:
-        return self.network.levels
-
-    @property
-    def input_size(self) -> int:
-        return self.network.input_size
-
-    @property
-    def output_size(self) -> int:
-        return self.network.output_size
 
     def to_dict(self) -> dict[str, Any]:
         """The dict :func:`save_checkpoint` writes."""
