@@ -25,7 +25,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("hccepose.cli.evaluate", "score a results CSV: BOP19 AR, ADD(-S), coordinates, segmentation"),
     "report": ("hccepose.cli.report", "write an HTML report for a prediction folder"),
     "demo": ("hccepose.cli.demo", "the whole pipeline on a built-in object: synth, train, predict, eval, report"),
-    "ablate": ("hccepose.cli.ablate", "the paper's ablations over several seeds, with 95 % intervals and paired tests"),
+    "ablate": ("hccepose.cli.ablate", "the paper's ablations over several seeds, with bootstrap intervals and "
+               "paired tests"),
 }
 
 
