@@ -75,6 +75,8 @@ def test_decode_votes_over_the_peak_neighbourhood():
     own, _, _ = decode_boxes(torch.logit(heat), torch.from_numpy(dist).float()[None], stride, top_k=2,
                              vote_window=1)[0]
     np.testing.assert_allclose(own, boxes[:, [2, 0], [3, 0]].T, atol=1e-4)
+    with pytest.raises(ValueError, match="vote_window"):
+        decode_boxes(torch.logit(heat), torch.from_numpy(dist).float()[None], stride, vote_window=2)
 
 
 def test_flip_merge_makes_the_detector_mirror_exact():

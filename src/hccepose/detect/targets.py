@@ -117,7 +117,9 @@ def decode_boxes(heat_logits: torch.Tensor, dist: torch.Tensor, stride: int, top
                  min_score: float = 0.0, vote_window: int = 3) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Per image: (boxes [n, 4] x1 y1 x2 y2, scores [n], class indices [n]) of the heatmap's 3x3 local maxima
     with a score >= ``min_score``, at most ``top_k``, best first. Each box is the :func:`vote_boxes` mean over
-    the peak's ``vote_window`` neighbourhood (1: the peak cell's own box)."""
+    the peak's ``vote_window`` neighbourhood (1: the peak cell's own box; an odd number)."""
+    if vote_window < 1 or vote_window % 2 == 0:
+        raise ValueError(f"vote_window must be an odd number >= 1, got {vote_window}")
     p = torch.sigmoid(heat_logits.float())
     peaks = p * (F.max_pool2d(p, 3, stride=1, padding=1) == p)
     b, k, h, w = p.shape
