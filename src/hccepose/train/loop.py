@@ -251,7 +251,9 @@ def _choose_decode_levels(run: Run, logger: MetricsLogger) -> int | None:
     return levels
 
 
-def _train(run: Run, nan_steps: set[int]) -> TrainResult:
+def start_training(run: Run) -> MetricsLogger:
+    """The run's metrics logger, its config.yaml written (main rank), the network and loss in training mode and
+    a fresh loss window: what a per-object and a shared run do before their first step."""
     logger = MetricsLogger(run.run_dir, run.cfg.run.tensorboard, run.ctx.main)
     if run.ctx.main:
         from hccepose.config import save_config
@@ -260,6 +262,11 @@ def _train(run: Run, nan_steps: set[int]) -> TrainResult:
     run.ddp.train()
     run.loss_fn.train()
     run.window = LossWindow()
+    return logger
+
+
+def _train(run: Run, nan_steps: set[int]) -> TrainResult:
+    logger = start_training(run)
     _steps(run, _make_loader(run), nan_steps, logger)
     save_run_checkpoint(run, run.last_path, decode_levels=_choose_decode_levels(run, logger))
     logger.write({"kind": "end", "step": run.step, "status": run.status, "seconds": run.elapsed(),

@@ -19,7 +19,7 @@ from hccepose.core.threads import ThreadGovernor, parse_threads
 from hccepose.data import CropDataset
 from hccepose.mesh import Mesh
 from hccepose.model import HierarchicalLoss, NetworkConfig, build_network
-from hccepose.model.checkpoint import load_checkpoint
+from hccepose.model.checkpoint import Checkpoint, SharedCheckpoint, load_checkpoint
 from hccepose.train.distributed import DistContext, resolve_device, restore_rng_state
 from hccepose.train.logs import LossWindow
 from hccepose.train.precision import adam_optimizer, amp_enabled
@@ -136,19 +136,26 @@ def resume_from(run: Run, resume: bool) -> None:
         if ckpt.obj_id != run.cfg.data.obj_id or ckpt.network != run.net_cfg:
             raise ValueError(f"{run.last_path}: written for obj_id {ckpt.obj_id} / network {ckpt.network}, cannot "
                              f"resume with obj_id {run.cfg.data.obj_id} / {run.net_cfg}")
-        if ckpt.resume is None:
-            raise ValueError(f"{run.last_path}: holds no optimiser / RNG state to resume from")
-        run.model.load_state_dict(ckpt.weights)
-        run.optimizer.load_state_dict(ckpt.resume.optimizer)
-        run.scaler.load_state_dict(ckpt.resume.scaler)
-        run.loss_fn.load_state_dict(ckpt.resume.loss)
-        run.step, run.best_score, run.best_key = ckpt.step, ckpt.best_score, ckpt.best_key
-        run.nan_streak = ckpt.resume.nan_streak
-        restore_rng_state(ckpt.resume.rng, run.ctx)
-        log.info("resumed %s at step %d", run.last_path, run.step)
+        restore_training_state(run, ckpt)
     elif resume:
         log.warning("--resume: %s does not exist, starting a fresh run", run.last_path)
     run.ddp = _wrap(run)
+
+
+def restore_training_state(run: Run, ckpt: Checkpoint | SharedCheckpoint) -> None:
+    """Load a checkpoint's weights, optimiser, scaler, loss buffers, step, best score, NaN streak and this
+    rank's RNG into ``run`` (a per-object or shared run and checkpoint, already matched to each other);
+    ValueError when the checkpoint holds no resume state."""
+    if ckpt.resume is None:
+        raise ValueError(f"{run.last_path}: holds no optimiser / RNG state to resume from")
+    run.model.load_state_dict(ckpt.weights)
+    run.optimizer.load_state_dict(ckpt.resume.optimizer)
+    run.scaler.load_state_dict(ckpt.resume.scaler)
+    run.loss_fn.load_state_dict(ckpt.resume.loss)
+    run.step, run.best_score, run.best_key = ckpt.step, ckpt.best_score, ckpt.best_key
+    run.nan_streak = ckpt.resume.nan_streak
+    restore_rng_state(ckpt.resume.rng, run.ctx)
+    log.info("resumed %s at step %d", run.last_path, run.step)
 
 
 def _wrap(run: Run) -> nn.Module:

@@ -55,12 +55,11 @@ from hccepose.train.distributed import (
     gather_rng_states,
     init_distributed,
     resolve_device,
-    restore_rng_state,
 )
 from hccepose.train.logs import LossWindow, MetricsLogger
-from hccepose.train.loop import TrainResult, _make_loader, _steps
+from hccepose.train.loop import TrainResult, _make_loader, _steps, start_training
 from hccepose.train.precision import adam_optimizer, amp_enabled
-from hccepose.train.run import Run, _wrap, thread_governor
+from hccepose.train.run import Run, _wrap, restore_training_state, thread_governor
 from hccepose.train.setup import build_datasets, crop_settings, network_config
 from hccepose.train.validation import evaluate_crops, select_decode_levels
 
@@ -188,16 +187,7 @@ def resume_shared(run: SharedRun, resume: bool) -> None:
             raise ValueError(f"{run.last_path}: written for objects {ckpt.obj_ids} / {ckpt.conditioning} / network "
                              f"{ckpt.network}, cannot resume with objects {run.obj_ids} / {run.conditioning} / "
                              f"{run.net_cfg}")
-        if ckpt.resume is None:
-            raise ValueError(f"{run.last_path}: holds no optimiser / RNG state to resume from")
-        run.model.load_state_dict(ckpt.weights)
-        run.optimizer.load_state_dict(ckpt.resume.optimizer)
-        run.scaler.load_state_dict(ckpt.resume.scaler)
-        run.loss_fn.load_state_dict(ckpt.resume.loss)
-        run.step, run.best_score, run.best_key = ckpt.step, ckpt.best_score, ckpt.best_key
-        run.nan_streak = ckpt.resume.nan_streak
-        restore_rng_state(ckpt.resume.rng, run.ctx)
-        log.info("resumed %s at step %d", run.last_path, run.step)
+        restore_training_state(run, ckpt)  # type: ignore[arg-type]  # SharedRun has the fields it reads
     elif resume:
         log.warning("--resume: %s does not exist, starting a fresh run", run.last_path)
     run.ddp = _wrap(run)  # type: ignore[arg-type]  # SharedRun has the fields _wrap reads
@@ -275,14 +265,7 @@ def _final_decode_levels(run: SharedRun, logger: MetricsLogger) -> dict[int, int
 
 
 def _train(run: SharedRun, nan_steps: set[int]) -> TrainResult:
-    logger = MetricsLogger(run.run_dir, run.cfg.run.tensorboard, run.ctx.main)
-    if run.ctx.main:
-        from hccepose.config import save_config
-
-        save_config(run.cfg, run.run_dir / "config.yaml")
-    run.ddp.train()
-    run.loss_fn.train()
-    run.window = LossWindow()
+    logger = start_training(run)  # type: ignore[arg-type]
     _steps(run, _make_loader(run), nan_steps, logger, validate_fn=validate,  # type: ignore[arg-type]
            save_fn=save_shared_checkpoint, label=f"train shared {','.join(map(str, run.obj_ids))}")
     save_shared_checkpoint(run, run.last_path, decode_levels=_final_decode_levels(run, logger))
