@@ -83,7 +83,39 @@ def test_estimator_min_confidence_turns_a_pose_into_a_failure(exact_case):
     good = _estimate(net, box)
     assert good.success and 0.5 < good.confidence < 1.0
     strict = _estimate(net, box, min_confidence=min(1.0, good.confidence + 0.01))
-    assert not strict.success and strict.score == 0.0
+    assert not strict.success and strict.has_pose
     assert "below" in strict.reason
     np.testing.assert_array_equal(strict.R, good.R)  # the pose is kept, only flagged
+    assert strict.score == good.score == pytest.approx(0.9 * good.confidence)  # ranked by its confidence
     assert _estimate(net, box, min_confidence=good.confidence - 0.01).success
+
+
+@pytest.mark.parametrize("drop", [False, True])
+def test_predict_writes_a_low_confidence_pose_unless_told_to_drop_it(exact_case, tmp_path, drop):
+    """A pose below min_confidence goes into the results CSV with its score (BOP scores only gain from it) and is
+    flagged in estimates.jsonl; --drop-low-confidence leaves it out of the CSV. A pose that failed has no row."""
+    import json
+
+    from hccepose.bop import read_results_csv, write_rgb
+    from hccepose.inference.predict import predict_image
+
+    net, box = exact_case
+    good = _estimate(net, box)
+    image = tmp_path / "image.png"
+    write_rgb(image, np.zeros((240, 320, 3), np.uint8))
+    est = Estimator([net], seed=0, min_confidence=min(1.0, good.confidence + 0.01))
+    out = tmp_path / "pred"
+    summary = predict_image(image, K, [BoxDetection(1, tuple(box), 0.9)], [], out, estimator=est,
+                            save_coords=False, drop_low_confidence=drop)
+    rows = read_results_csv(summary.results_csv)
+    (record,) = [json.loads(line) for line in (out / "estimates.jsonl").read_text().splitlines()]
+    assert record["low_confidence"] and not record["success"]
+    np.testing.assert_allclose(np.reshape(record["R"], (3, 3)), good.R)
+    run = json.loads((out / "run.json").read_text())
+    assert (run["low_confidence_estimates"], run["drop_low_confidence"]) == (1, drop)
+    if drop:
+        assert rows == []
+    else:
+        (row,) = rows
+        assert row.score == pytest.approx(good.score)
+        np.testing.assert_allclose(row.R, good.R, atol=1e-6)

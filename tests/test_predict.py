@@ -51,7 +51,7 @@ def test_predict_split_writes_outputs_and_skips_bad_images(tmp_path, caplog):
         assert (tmp_path / "pred" / r["coords_file"]).is_file()
     results = read_results_csv(summary.results_csv)
     assert summary.results_csv.name == "hccepose_ds-test.csv"
-    assert len(results) == sum(r["success"] for r in records)
+    assert len(results) == sum(r["success"] or r["low_confidence"] for r in records)
     per_image = {}
     for res in results:  # one time per image, the image's wall time
         assert per_image.setdefault(res.im_id, res.time) == res.time

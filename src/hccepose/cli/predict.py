@@ -57,6 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="PnP of this many instances of an image at once (threads) [1]")
     config.add_arguments(parser.add_argument_group("inference settings (split and --image mode)"),
                          InferenceSettings)
+    parser.add_argument("--drop-low-confidence", action="store_true",
+                        help="leave poses below --min-confidence out of the results CSV (by default they are "
+                             "written with their low score; estimates.jsonl flags them either way)")
     parser.add_argument("--no-coords", action="store_true",
                         help="do not save the coordinate maps (OUT/coords/*.npz, saved by default; what "
                              "`eval --coords` and the report's code maps read), in split and --image mode")
@@ -125,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         summary = predict_image(args.image, parse_K(args.K), load_boxes_file(args.boxes), args.checkpoints,
                                 args.out, device=args.device, method=args.method, settings=settings,
                                 save_coords=not args.no_coords, runtime=args.runtime,
-                                pnp_threads=args.pnp_threads)
+                                pnp_threads=args.pnp_threads, drop_low_confidence=args.drop_low_confidence)
     else:
         if not args.dataset:
             raise ValueError("give --dataset (split mode) or --image (single-image mode)")
@@ -136,7 +139,8 @@ def run(args: argparse.Namespace) -> int:
                                 top_k=args.top_k, targets_json=args.targets, method=args.method,
                                 device=args.device, settings=settings, save_coords=not args.no_coords,
                                 max_images=args.max_images, threads=args.threads, runtime=args.runtime,
-                                pnp_threads=args.pnp_threads, depth=args.depth)
+                                pnp_threads=args.pnp_threads, depth=args.depth,
+                                drop_low_confidence=args.drop_low_confidence)
     t = summary.timings
     stages = ", ".join(f"{k} {v['median_ms']:.1f}" for k, v in t.items()
                        if isinstance(v, dict) and v.get("median_ms") is not None and k != "image")

@@ -13,7 +13,8 @@ their detections in one batch, one forward pass, each crop with its object's ind
 Score of a pose: the detection score times the PnP confidence (:func:`hccepose.pnp.confidence.pose_confidence`:
 the share of the mask pixels whose front and back points the final pose reprojects within a fraction of the
 object's apparent size, the front nearer than the back); below the setting ``min_confidence`` (default
-``pnp.MIN_CONFIDENCE``) the pose is not a success. ``scoring`` picks the PnP's hypothesis ranking.
+``pnp.MIN_CONFIDENCE``) the pose is not a success but is kept with its (low) score (``has_pose``); no pose
+found: score 0, NaN R and t. ``scoring`` picks the PnP's hypothesis ranking.
 The predicted visible mask is also returned in image coordinates (the output crop warped back, nearest).
 
 With a depth image (``estimate(image, K, boxes, depth=D)``, mm, 0 = none) each pose then goes through the RGB-D path
@@ -158,6 +159,12 @@ class PoseEstimate:
     timings_ms: dict[str, float] = field(default_factory=dict)
     modality: str = "rgb"  # "rgbd" when a depth image set the pose
     depth_fallback: str = ""  # why a depth image given was not used for this pose
+
+    @property
+    def has_pose(self) -> bool:
+        """True when R and t are a pose: a success, or a pose whose confidence is below ``min_confidence``
+        (``success`` False, ``reason`` says so); False when no pose was found (NaN)."""
+        return bool(np.all(np.isfinite(self.R)) and np.all(np.isfinite(self.t)))
 
 
 class Estimator:
@@ -449,9 +456,11 @@ class Estimator:
             fallback = res.fallback
         full_mask = full_mask if job.image_shape is not None else None
         det = job.detection
+        found = bool(np.all(np.isfinite(R)) and np.all(np.isfinite(t)))
         return PoseEstimate(
-            obj_id=det.obj_id, R=R, t=t, score=float(det.score * confidence) if success else 0.0,
-            success=success, reason=pnp.reason if modality == "rgb" else "", inliers=pnp.inliers,
+            obj_id=det.obj_id, R=R, t=t, score=float(det.score * confidence) if found else 0.0,
+            success=success, reason=pnp.reason if modality == "rgb" else ("" if success else
+            f"depth confidence {confidence:.3f} below {self.rgbd.min_confidence:g}"), inliers=pnp.inliers,
             confidence=confidence,
             detection=det, crop=crop, crop_mask=dec.mask[b], front_xyz=dec.front_xyz[b],
             back_xyz=dec.back_xyz[b], codes=dec.channel_first_codes(b), mask=full_mask,

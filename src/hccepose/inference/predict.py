@@ -81,8 +81,13 @@ class PredictionWriter:
     files of an earlier predict there are removed (only those, by its marker), a folder holding files of the
     same names that predict did not write is refused; run.json is written last and marks the folder complete."""
 
-    def __init__(self, out_dir: Path, save_coords: bool = True, csv_name: str | None = None):
+    def __init__(self, out_dir: Path, save_coords: bool = True, csv_name: str | None = None,
+                 drop_low_confidence: bool = False):
+        """``drop_low_confidence``: leave poses below the Estimator's ``min_confidence`` out of the results CSV
+        (by default they are written with their low score, ranked below the confident ones; estimates.jsonl
+        flags them either way)."""
         self.out_dir = Path(out_dir)
+        self.drop_low_confidence = drop_low_confidence
         files = list(OUTPUT_FILES) + ([csv_name] if csv_name else [])
         prepare_output_folder(self.out_dir, MADE_BY, files, "run.json", "predict --out")
         self.save_coords = save_coords
@@ -110,16 +115,17 @@ class PredictionWriter:
                 maps = CoordinateMaps(scene_id, im_id, est.obj_id, est.crop_mask, est.front_xyz, est.back_xyz,
                                       est.crop, K)
                 save_coordinate_maps(self.out_dir / coords_file, maps, codes=est.codes)
-            if est.success:
+            low_confidence = est.has_pose and not est.success
+            if est.success or (low_confidence and not self.drop_low_confidence):
                 self.results.append(PoseResult(scene_id, im_id, est.obj_id, est.score, est.R, est.t, seconds))
             if est.mask is not None and est.mask.any():
                 self.segmentations.append(Detection(scene_id, im_id, est.obj_id, est.detection.score,
                                                     _mask_bbox(est.mask), mask_to_rle(est.mask), seconds))
             self.records.append({
                 "scene_id": scene_id, "im_id": im_id, "obj_id": est.obj_id, "score": est.score,
-                "success": est.success, "reason": est.reason,
-                "R": np.asarray(est.R).reshape(-1).tolist() if est.success else None,
-                "t": np.asarray(est.t).reshape(-1).tolist() if est.success else None,
+                "success": est.success, "low_confidence": low_confidence, "reason": est.reason,
+                "R": np.asarray(est.R).reshape(-1).tolist() if est.has_pose else None,
+                "t": np.asarray(est.t).reshape(-1).tolist() if est.has_pose else None,
                 "bbox": list(est.detection.bbox), "det_score": est.detection.score, "source": est.detection.source,
                 "inliers": est.inliers, "confidence": est.confidence, "timings_ms": est.timings_ms,
                 "coords_file": coords_file, "modality": est.modality, "depth_fallback": est.depth_fallback,
@@ -146,7 +152,10 @@ class PredictionWriter:
                    "n_failed_images": n_failed_images}
         atomic_write_json(self.out_dir / "timings.json", timings)
         # last: the flag that the folder is whole (eval and report refuse a folder without it)
-        atomic_write_json(self.out_dir / "run.json", {**run_meta, "results_csv": csv_name, "complete": True})
+        n_low = sum(r["low_confidence"] for r in self.records)
+        atomic_write_json(self.out_dir / "run.json", {**run_meta, "results_csv": csv_name, "low_confidence_estimates":
+                                                      n_low, "drop_low_confidence": self.drop_low_confidence,
+                                                      "complete": True})
         return PredictSummary(self.out_dir, csv_path, segm_path, timings["n_images"], len(self.records),
                               n_failed_images, timings)
 
@@ -235,6 +244,7 @@ def predict_split(
     runtime: str = "torch",
     pnp_threads: int = 1,
     depth: bool = False,
+    drop_low_confidence: bool = False,
 ) -> PredictSummary:
     """Estimate poses for every target image of a split. Boxes: ``detections`` (a file), ``gt_boxes`` (the oracle)
     or ``detector`` (a detector run folder / checkpoint / object, run here on each image; with none of the three,
@@ -244,7 +254,7 @@ def predict_split(
     (torch's and onnxruntime's), or ``"auto"``: the thread governor (:mod:`hccepose.core.threads`) keeps the faster
     of torch's count and one thread from image to image. ``runtime`` / ``pnp_threads``: the Estimator's (when it is
     built here). ``depth``: the RGB-D path (see the module docstring); an image whose depth cannot be read keeps its
-    RGB poses (logged)."""
+    RGB poses (logged). ``drop_low_confidence``: see :class:`PredictionWriter`."""
     if estimator is not None and detector is None and detections is None and not gt_boxes:
         detector = estimator.detector
     checkpoints = expand_checkpoints(checkpoints)
@@ -294,7 +304,8 @@ def predict_split(
                     split, obj_ids)
     if max_images is not None:
         images = images[:max_images]
-    writer = PredictionWriter(Path(out_dir), save_coords=save_coords, csv_name=csv_name)
+    writer = PredictionWriter(Path(out_dir), save_coords=save_coords, csv_name=csv_name,
+                              drop_low_confidence=drop_low_confidence)
     governor = _torch_governor(threads)
     failed = empty = 0
     depth_fallbacks = 0
@@ -417,10 +428,10 @@ def predict_image(image_path: str | Path, K: np.ndarray, boxes: Sequence[BoxDete
                   checkpoints: Sequence[str | Path], out_dir: str | Path, device: str = "cpu",
                   method: str = "hccepose", strategy: str | None = None, save_coords: bool = True,
                   estimator: Estimator | None = None, settings: InferenceSettings | None = None,
-                  runtime: str = "torch", pnp_threads: int = 1) -> PredictSummary:
+                  runtime: str = "torch", pnp_threads: int = 1, drop_low_confidence: bool = False) -> PredictSummary:
     """One image file with given boxes; writes the same files (scene_id = im_id = 0), with the inference
-    ``settings`` (``strategy`` over them) and the coordinate maps (coords/) unless ``save_coords`` is False, as in
-    :func:`predict_split`."""
+    ``settings`` (``strategy`` over them), the coordinate maps (coords/) unless ``save_coords`` is False and
+    ``drop_low_confidence``, as in :func:`predict_split`."""
     from hccepose.bop import read_rgb
 
     checkpoints = expand_checkpoints(checkpoints)
@@ -435,7 +446,8 @@ def predict_image(image_path: str | Path, K: np.ndarray, boxes: Sequence[BoxDete
     if unknown:
         log.warning("%d of %d boxes are of objects %s that no checkpoint covers (checkpoints: %s); they are "
                     "ignored", sum(b.obj_id in unknown for b in boxes), len(boxes), unknown, estimator.obj_ids)
-    writer = PredictionWriter(Path(out_dir), save_coords=save_coords, csv_name=csv_name)
+    writer = PredictionWriter(Path(out_dir), save_coords=save_coords, csv_name=csv_name,
+                              drop_low_confidence=drop_low_confidence)
     start = time.perf_counter()
     estimates = estimator.estimate(image, K, boxes)
     writer.add_image(0, 0, K, estimates, time.perf_counter() - start)
