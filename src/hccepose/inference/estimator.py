@@ -164,7 +164,12 @@ class PoseEstimate:
     def has_pose(self) -> bool:
         """True when R and t are a pose: a success, or a pose whose confidence is below ``min_confidence``
         (``success`` False, ``reason`` says so); False when no pose was found (NaN)."""
-        return bool(np.all(np.isfinite(self.R)) and np.all(np.isfinite(self.t)))
+        return is_pose(self.R, self.t)
+
+
+def is_pose(R: np.ndarray, t: np.ndarray) -> bool:
+    """True when R and t are finite (PnP's "no pose" is NaN)."""
+    return bool(np.all(np.isfinite(R)) and np.all(np.isfinite(t)))
 
 
 class Estimator:
@@ -456,9 +461,8 @@ class Estimator:
             fallback = res.fallback
         full_mask = full_mask if job.image_shape is not None else None
         det = job.detection
-        found = bool(np.all(np.isfinite(R)) and np.all(np.isfinite(t)))
         return PoseEstimate(
-            obj_id=det.obj_id, R=R, t=t, score=float(det.score * confidence) if found else 0.0,
+            obj_id=det.obj_id, R=R, t=t, score=float(det.score * confidence) if is_pose(R, t) else 0.0,
             success=success, reason=pnp.reason if modality == "rgb" else ("" if success else
             f"depth confidence {confidence:.3f} below {self.rgbd.min_confidence:g}"), inliers=pnp.inliers,
             confidence=confidence,
