@@ -4,6 +4,7 @@ checkpoints carrying what inference needs, validation metrics, DDP with two gloo
 from __future__ import annotations
 
 import json
+import logging
 import multiprocessing as mp
 import socket
 
@@ -188,6 +189,21 @@ def test_ddp_two_gloo_processes(root, tmp_path):
     model, _ = load_network(tmp_path / "ddp" / "last.pt")
     saved = sum(float(p.detach().double().sum()) for p in model.parameters())
     assert saved == pytest.approx(reports[0]["checksum"], rel=1e-12)
+
+
+def test_resume_with_other_training_settings_is_refused(root, tmp_path, caplog):
+    """--resume with another lr or loss weighting: ValueError naming both settings, and last.pt untouched; more
+    steps, another thread count or validation interval are fine (the step count is logged)."""
+    half = train(_cfg(root, tmp_path / "r", iterations=1))
+    before = half.last_checkpoint.read_bytes()
+    with pytest.raises(ValueError, match=r"loss\.weighting: 'h3' in the checkpoint, 'h0' now.*optim\.lr") as err:
+        train(_cfg(root, tmp_path / "r", iterations=2, lr=0.5, weighting="h0"), resume=True)
+    assert "optim.lr" in str(err.value) and str(half.last_checkpoint) in str(err.value)
+    assert half.last_checkpoint.read_bytes() == before
+    with caplog.at_level(logging.WARNING, logger="hccepose.train.run"):
+        resumed = train(_cfg(root, tmp_path / "r", iterations=2, threads="1", val_interval=7), resume=True)
+    assert resumed.steps == 2
+    assert any("2 steps now (1 before)" in r.getMessage() for r in caplog.records)
 
 
 def test_cli_train_and_resume(root, tmp_path):

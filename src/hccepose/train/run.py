@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 import random
 import time
@@ -13,7 +14,7 @@ import torch
 from torch import nn
 
 from hccepose.bop import BopDataset
-from hccepose.config import TrainConfig
+from hccepose.config import TrainConfig, leaves
 from hccepose.core.model_info import ModelInfo
 from hccepose.core.threads import ThreadGovernor, parse_threads
 from hccepose.data import CropDataset
@@ -142,12 +143,45 @@ def resume_from(run: Run, resume: bool) -> None:
     run.ddp = _wrap(run)
 
 
+#: settings a resumed run may change: how it runs, validates and how long, not what it learns (the ``run`` and
+#: ``validation`` sections whole, and these leaves)
+RESUME_MAY_CHANGE = ("data.dataset", "data.workers", "data.cache_images", "network.pretrained",
+                     "network.channels_last", "optim.iterations", "optim.minutes", "optim.max_bad_steps")
+
+
+def check_resume_settings(saved: dict, cfg: TrainConfig, path: Path) -> None:
+    """ValueError naming each setting that differs between the checkpoint's training config ``saved`` and the
+    resumed run's ``cfg`` (other than :data:`RESUME_MAY_CHANGE` and the run / validation sections): a resumed
+    run would otherwise silently mix two recipes. A changed step count is logged (the schedule follows it)."""
+    if not saved:  # a checkpoint without its config (written by hand): nothing to compare
+        return
+    try:
+        old = TrainConfig.from_dict(saved, source=str(path))
+    except ValueError as exc:  # ConfigError is a ValueError
+        log.warning("--resume: %s: its training settings cannot be read (%s); not compared", path, exc)
+        return
+    paths = [p for p, _, _ in leaves(TrainConfig)]
+    before = {p: functools.reduce(getattr, p.split("."), old) for p in paths}
+    now = {p: functools.reduce(getattr, p.split("."), cfg) for p in paths}
+    changed = [p for p in paths if before[p] != now[p] and p not in RESUME_MAY_CHANGE
+               and not p.startswith(("run.", "validation."))]
+    if changed:
+        listing = "; ".join(f"{p}: {before[p]!r} in the checkpoint, {now[p]!r} now" for p in changed)
+        raise ValueError(f"--resume: {path} was trained with other settings ({listing}); resume with the "
+                         f"checkpoint's settings (its config.yaml) or train into another --out")
+    if before["optim.iterations"] != now["optim.iterations"]:
+        log.warning("--resume: %s: %s steps now (%s before); the learning-rate schedule follows the new count",
+                    path, now["optim.iterations"], before["optim.iterations"])
+
+
 def restore_training_state(run: Run, ckpt: Checkpoint | SharedCheckpoint) -> None:
     """Load a checkpoint's weights, optimiser, scaler, loss buffers, step, best score, NaN streak and this
     rank's RNG into ``run`` (a per-object or shared run and checkpoint, already matched to each other);
-    ValueError when the checkpoint holds no resume state."""
+    ValueError when the checkpoint holds no resume state or was trained with other settings
+    (:func:`check_resume_settings`)."""
     if ckpt.resume is None:
         raise ValueError(f"{run.last_path}: holds no optimiser / RNG state to resume from")
+    check_resume_settings(ckpt.config, run.cfg, run.last_path)
     run.model.load_state_dict(ckpt.weights)
     run.optimizer.load_state_dict(ckpt.resume.optimizer)
     run.scaler.load_state_dict(ckpt.resume.scaler)
