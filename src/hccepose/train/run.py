@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import functools
+import json
 import logging
 import random
 import time
@@ -161,8 +162,11 @@ def check_resume_settings(saved: dict, cfg: TrainConfig, path: Path) -> None:
         log.warning("--resume: %s: its training settings cannot be read (%s); not compared", path, exc)
         return
     paths = [p for p, _, _ in leaves(TrainConfig)]
-    before = {p: functools.reduce(getattr, p.split("."), old) for p in paths}
-    now = {p: functools.reduce(getattr, p.split("."), cfg) for p in paths}
+
+    def value(c: TrainConfig, p: str) -> object:  # tuples and lists alike (a YAML file or a checkpoint has lists)
+        return json.loads(json.dumps(functools.reduce(getattr, p.split("."), c), default=str))
+
+    before, now = {p: value(old, p) for p in paths}, {p: value(cfg, p) for p in paths}
     changed = [p for p in paths if before[p] != now[p] and p not in RESUME_MAY_CHANGE
                and not p.startswith(("run.", "validation."))]
     if changed:
