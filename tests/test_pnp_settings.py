@@ -93,7 +93,7 @@ def test_estimator_min_confidence_turns_a_pose_into_a_failure(exact_case):
 @pytest.mark.parametrize("drop", [False, True])
 def test_predict_writes_a_low_confidence_pose_unless_told_to_drop_it(exact_case, tmp_path, drop):
     """A pose below min_confidence goes into the results CSV with its score (BOP scores only gain from it) and is
-    flagged in estimates.jsonl; --drop-low-confidence leaves it out of the CSV. A pose that failed has no row."""
+    flagged in estimates.jsonl with its pose; --drop-low-confidence leaves it out of the CSV."""
     import json
 
     from hccepose.bop import read_results_csv, write_rgb
