@@ -70,6 +70,12 @@ adaptive stop off by default): ADD(-S) recall at 1.5 / 2 / 4 px bfu 0.997 / 0.99
 0.993). Median CPU ms bfu 4.75 / 4.70 / 4.73 (4.77 / 4.82 / 4.87), peer 18.3 / 18.4 / 15.0 (18.2 / 18.3 / 15.9):
 bfu / peer 0.260 / 0.255 / 0.315 (0.262 / 0.264 / 0.306). Confidence pooled: AUC 0.941 (0.906), 34 (30) wrong
 poses of 4,500; degenerate catalogue 0 of 11 success.
+
+Measured 2026-12-16, the confidence's refit term m (``python benchmarks/pnp.py --seed 0`` / ``--seed 1``, a
+2-core machine beside one training process; the refit's size chosen on seeds 2 and 3): recall unchanged;
+confidence pooled AUC 0.995 (0.992), 0.941 (0.906) without m in the same session; bfu_count's per-threshold AUC
+at 1.5 / 2 px 0.962 / 0.969 (0.934 / 0.960); median CPU ms at 2 px bfu 4.64 (4.61) against 4.10 without m, peer
+16.8 (17.0): bfu / peer 0.277 (0.272), at 4 px 0.321 (0.308); degenerate catalogue 0 of 11 success.
 """
 
 from __future__ import annotations

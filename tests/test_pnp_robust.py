@@ -12,7 +12,7 @@ from test_pnp import HALF, R0, T0, K, angle_deg, box_maps, rot
 
 from hccepose.core.geometry import project
 from hccepose.pnp import dense_correspondences, solve_pose
-from hccepose.pnp.confidence import POSE_SPREAD, pose_confidence, pose_spread
+from hccepose.pnp.confidence import POSE_SPREAD, pose_confidence, pose_spread, refit_displacement
 from hccepose.pnp.inliers import marginal_scores, reprojection_errors
 from hccepose.pnp.refine import _object_space_normal_equations, pixel_rays, robust_scale
 from hccepose.pnp.solver import _needed
@@ -210,7 +210,8 @@ def test_pose_spread_is_the_propagated_covariance():
 
 def test_confidence_falls_with_the_pose_spread(maps):
     """Same agreeing pixels, noisier points: the share is about the same but the pose is less certain, so the
-    confidence is lower, by the factor 1 / (1 + c / POSE_SPREAD)."""
+    confidence is lower, by the factor 1 / (1 + (c + m) / POSE_SPREAD) (m: the small move of the robust refit
+    from the true pose to the noisy points' optimum)."""
     mask, front, back, grid = maps
     corr_clean = dense_correspondences(mask, front, back, grid, "bfu")
     rng = np.random.default_rng(8)
@@ -221,4 +222,24 @@ def test_confidence_falls_with_the_pose_spread(maps):
     xyz = np.concatenate([corr_noisy.last, corr_noisy.first])
     spread = pose_spread(R0, T0, K, xyz, np.concatenate([corr_noisy.uv, corr_noisy.uv]), np.ones(len(xyz)))
     extent = 2.0 * np.sqrt(np.mean(np.sum(np.square(xyz - xyz.mean(0)), axis=1)))
-    assert noisy_conf == pytest.approx(1.0 / (1.0 + spread / extent / POSE_SPREAD), rel=0.02)  # all pixels agree
+    moved = refit_displacement(R0, T0, K, corr_noisy)
+    assert 0.0 < moved < spread
+    assert noisy_conf == pytest.approx(1.0 / (1.0 + (spread + moved) / extent / POSE_SPREAD), rel=0.02)
+
+
+def test_confidence_falls_with_the_distance_from_the_robust_fit(maps):
+    """A pose 8 mm too far, whose points all still reproject within the tolerance: the robust refit from it
+    returns to the true pose, so m is the 8 mm shift and the confidence is 1 / (1 + (c + m) / extent /
+    POSE_SPREAD), c the (now nonzero) spread at that pose; at the true pose of exact points m is 0."""
+    mask, front, back, grid = maps
+    corr = dense_correspondences(mask, front, back, grid, "bfu")
+    assert refit_displacement(R0, T0, K, corr) == pytest.approx(0.0, abs=1e-6)
+    far = T0 + np.array([0.0, 0.0, 8.0])
+    moved = refit_displacement(R0, far, K, corr)
+    assert moved == pytest.approx(8.0, rel=0.02)
+    xyz = np.concatenate([corr.last, corr.first])
+    extent = 2.0 * np.sqrt(np.mean(np.sum(np.square(xyz - xyz.mean(0)), axis=1)))
+    spread = pose_spread(R0, far, K, xyz, np.concatenate([corr.uv, corr.uv]), np.ones(len(xyz)))
+    assert spread < moved
+    expected = 1.0 / (1.0 + (spread + moved) / extent / POSE_SPREAD)
+    assert pose_confidence(R0, far, K, corr) == pytest.approx(expected, rel=0.01)

@@ -19,7 +19,7 @@ STRATEGIES = ("f", "b", "bf", "bfu")
 REFINE_ERRORS = ("object", "image")
 SCORINGS = ("marginal", "count")
 #: pnp.MIN_CONFIDENCE restated (config sits below pnp; tests/test_pnp_settings.py pins them equal).
-MIN_CONFIDENCE = 0.01
+MIN_CONFIDENCE = 0.005
 
 
 

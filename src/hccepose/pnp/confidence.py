@@ -8,10 +8,18 @@ depth, in mm). The tolerance is relative to the object's size in the image becau
 confidence reads the same for a near and a far object.
 
 A network's pose errors are mostly along the viewing ray (the depth comes from the predicted points' scale), and
-the agreement cannot see those. So the share is divided by 1 + c / ``POSE_SPREAD``, where c is the
-pose's expected displacement of the points (RMS over the agreeing pixels' points, from the object-space
-least-squares covariance sigma^2 (J^T J)^-1 at the pose) over the points' extent (twice their RMS distance from
-their centroid, a stand-in for the diameter). ``confidence`` is in [0, 1].
+the agreement cannot see those. So the share is divided by 1 + (c + m) / ``POSE_SPREAD``, both over the points'
+extent (twice their RMS distance from their centroid, a stand-in for the diameter):
+
+- c, the pose's expected displacement of the points (RMS over the agreeing pixels' points, from the
+  object-space least-squares covariance sigma^2 (J^T J)^-1 at the pose): how loosely the points hold the pose;
+- m, how far the pose is from the robust fit of all its scored points (:func:`refit_displacement`): a pose that
+  a fit on a subset of the evidence left biased (a tight inlier set, a hypothesis never refined) moves, a pose
+  at the robust optimum does not. On ``benchmarks/pnp.py``'s validation seeds this lifted the ROC AUC over all
+  our methods from 0.91 to 0.995: the first round's inlier fits miss by 0.1-0.3 d and their robust refit moves
+  them by about that much.
+
+``confidence`` is in [0, 1].
 
 Degenerate inputs are recognised before any sampling (:func:`degenerate_reason`): fewer than ``MIN_PIXELS``
 usable pixels, image points on one line, object points on one line or at one place.
@@ -24,7 +32,7 @@ import numpy as np
 
 from hccepose.pnp.correspondences import DenseCorrespondences
 from hccepose.pnp.inliers import reprojection_errors
-from hccepose.pnp.refine import _object_space_normal_equations, pixel_rays
+from hccepose.pnp.refine import _object_space_normal_equations, cauchy_weights, pixel_rays, refine_pose, robust_scale
 
 #: A pixel agrees when its points reproject within this share of the object's apparent size (see above).
 CONF_TOLERANCE = 0.15
@@ -32,6 +40,13 @@ CONF_TOLERANCE = 0.15
 #: The pose's expected displacement (over the points' extent) at which the confidence halves (chosen on the
 #: demo networks' val splits with benchmarks/pnp_on_demo.py: ROC AUC 0.80 there against 0.77 without the factor).
 POSE_SPREAD = 0.05
+
+#: The robust refit of :func:`refit_displacement`: at most this many scored points (an even stride), this many
+#: Levenberg-Marquardt steps, stopping when a step lowers the cost by less than ``REFIT_TOL`` of it (0.5 ms at
+#: 4k pixels; two rounds or 2,048 points did not separate better on the validation seeds).
+REFIT_POINTS = 1024
+REFIT_STEPS = 5
+REFIT_TOL = 1e-4
 
 #: Fewest usable pixels from which a pose is attempted.
 MIN_PIXELS = 6
@@ -143,9 +158,30 @@ def pose_spread(R: np.ndarray, t: np.ndarray, K: np.ndarray, xyz: np.ndarray, uv
     return _spread_and_extent(R, t, K, [xyz], uv, weights)[0]
 
 
+def refit_displacement(R: np.ndarray, t: np.ndarray, K: np.ndarray, corr: DenseCorrespondences) -> float:
+    """RMS displacement (mm) of the scored points between the pose (R, t) and one robust refit from it: a
+    Cauchy-weighted object-space fit (:func:`~hccepose.pnp.refine.refine_pose`) of up to ``REFIT_POINTS`` of the
+    scored points, its scale from their reprojection errors below ``CONF_TOLERANCE`` times the apparent size;
+    inf when no point is that close."""
+    stride = max(1, -(-len(corr.score_xyz) // REFIT_POINTS))
+    xyz = np.ascontiguousarray(corr.score_xyz[::stride], np.float64)
+    uv = np.ascontiguousarray(corr.score_uv[::stride], np.float64)
+    e, _ = reprojection_errors(R, t, K, xyz, uv)
+    sigma = robust_scale(e, CONF_TOLERANCE * apparent_size(corr.uv))
+    if not (np.isfinite(sigma) and sigma > 0.0):
+        return float("inf")
+    w = cauchy_weights(e, sigma)
+    if np.count_nonzero(w) < MIN_PIXELS:
+        return float("inf")
+    R2, t2 = refine_pose(R, t, K, xyz, uv, REFIT_STEPS, "object", weights=w, tol=REFIT_TOL)
+    moved = xyz @ (R2 - R).T + (t2 - np.ravel(t))
+    d = float(np.sqrt(np.mean(np.sum(moved**2, axis=1))))
+    return d if np.isfinite(d) else float("inf")
+
+
 def pose_confidence(R: np.ndarray, t: np.ndarray, K: np.ndarray, corr: DenseCorrespondences) -> float:
-    """Share of the usable pixels that agree with the pose (R, t), times the pose-spread factor (see the module
-    docstring)."""
+    """Share of the usable pixels that agree with the pose (R, t), divided by the pose-spread factor
+    1 + (c + m) / ``POSE_SPREAD`` (see the module docstring)."""
     tol = CONF_TOLERANCE * apparent_size(corr.uv)
     e_front, z_front = reprojection_errors(R, t, K, corr.last, corr.uv)
     e_back, z_back = reprojection_errors(R, t, K, corr.first, corr.uv)
@@ -156,6 +192,7 @@ def pose_confidence(R: np.ndarray, t: np.ndarray, K: np.ndarray, corr: DenseCorr
     if n_ok == 0:
         return 0.0
     spread, extent = _spread_and_extent(R, t, K, (corr.last, corr.first), corr.uv, ok.astype(np.float64))
-    if not (extent > 0.0 and np.isfinite(spread)):
+    moved = refit_displacement(R, t, K, corr)
+    if not (extent > 0.0 and np.isfinite(spread) and np.isfinite(moved)):
         return 0.0
-    return n_ok / ok.size / (1.0 + (spread / extent) / POSE_SPREAD)
+    return n_ok / ok.size / (1.0 + ((spread + moved) / extent) / POSE_SPREAD)
