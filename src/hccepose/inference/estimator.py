@@ -12,7 +12,8 @@ their detections in one batch, one forward pass, each crop with its object's ind
 
 Score of a pose: the detection score times the PnP confidence (:func:`hccepose.pnp.confidence.pose_confidence`:
 the share of the mask pixels whose front and back points the final pose reprojects within a fraction of the
-object's apparent size, the front nearer than the back); below the setting ``min_confidence`` (default
+object's apparent size, the front nearer than the back, lowered by the pose's spread and by how far a robust
+refit moves it); below the setting ``min_confidence`` (default
 ``pnp.MIN_CONFIDENCE``) the pose is not a success but is kept with its (low) score (``has_pose``); no pose
 found: score 0, NaN R and t. ``scoring`` picks the PnP's hypothesis ranking.
 The predicted visible mask is also returned in image coordinates (the output crop warped back, nearest).

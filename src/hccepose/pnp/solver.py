@@ -29,7 +29,7 @@ and the full-image intrinsics K. The steps, one module each:
 
 The result reports the inliers at ``threshold_px`` of the final pose and the confidence of
 :func:`~hccepose.pnp.confidence.pose_confidence` (the share of usable pixels the pose explains, lowered by the
-pose's expected spread, in [0, 1]). A pose
+pose's expected spread and by how far a robust refit moves it, in [0, 1]). A pose
 whose confidence is below ``min_confidence`` (default ``MIN_CONFIDENCE``) is returned with ``success=False``
 (R, t kept, ``reason`` saying so). Never raises on bad *data* (fewer than 6 usable pixels, NaN coordinates,
 degenerate points): it returns ``PnPResult(success=False, reason=...)`` with NaN R, t. Bad *arguments* (shapes,
