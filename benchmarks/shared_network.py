@@ -28,7 +28,9 @@ Usage (what the README reports)::
         --threads 1 --pretrained /tmp/shared_data/trunk_demo_s0.pt --conditionings film
 
 (``--pretrained``: the trunk weights of the demo's drill network, README; from random weights a few hundred steps
-learn almost nothing.) ``--same-total-seeds``: the seeds that also train shared_same_total.
+learn almost nothing.) ``--same-total-seeds``: the seeds that also train shared_same_total. The README's longer
+runs: ``--steps 1200 --seeds 0`` (and ``--seeds 1``) and ``--steps 4800 --seeds 0``, each with ``--runs per_object
+shared_one_network``; a run folder that exists is resumed (a finished one is only scored).
 """
 
 from __future__ import annotations
