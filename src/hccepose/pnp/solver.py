@@ -72,8 +72,7 @@ ROUND2_STEPS = 2
 
 #: Below this confidence a pose is returned with success=False. Chosen on the demo networks' val splits (GT-box
 #: maps of seeds 0-2, benchmarks/pnp_on_demo.py --split val): the largest level that keeps 99 % of the right poses
-#: (ADD(-S) < 0.1 d); 0.01 before the confidence had its refit term (the level the same rule gives now). Random
-#: points give 0.000.
+#: (ADD(-S) < 0.1 d); the rule gave 0.01 before the confidence had its refit term. Random points give 0.000.
 MIN_CONFIDENCE = 0.005
 
 
