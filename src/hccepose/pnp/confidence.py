@@ -16,7 +16,7 @@ extent (twice their RMS distance from their centroid, a stand-in for the diamete
 - m, how far the pose is from the robust fit of all its scored points (:func:`refit_displacement`): a pose that
   a fit on a subset of the evidence left biased (a tight inlier set, a hypothesis never refined) moves, a pose
   at the robust optimum does not. On ``benchmarks/pnp.py``'s validation seeds (2, 3) this lifted the ROC AUC
-  over all our methods from 0.911 / 0.918 to 0.997 / 0.995: the first round's inlier fits miss by 0.1-0.3 d and
+  over all our methods from 0.911 / 0.918 to 0.996 / 0.995: the first round's inlier fits miss by 0.1-0.3 d and
   their robust refit moves them by about that much.
 
 ``confidence`` is in [0, 1].
