@@ -192,7 +192,9 @@ def pose_confidence(R: np.ndarray, t: np.ndarray, K: np.ndarray, corr: DenseCorr
     if n_ok == 0:
         return 0.0
     spread, extent = _spread_and_extent(R, t, K, (corr.last, corr.first), corr.uv, ok.astype(np.float64))
-    moved = refit_displacement(R, t, K, corr)
-    if not (extent > 0.0 and np.isfinite(spread) and np.isfinite(moved)):
+    if not (extent > 0.0 and np.isfinite(spread)):
+        return 0.0
+    moved = refit_displacement(R, t, K, corr)  # only for a pose the points determine
+    if not np.isfinite(moved):
         return 0.0
     return n_ok / ok.size / (1.0 + ((spread + moved) / extent) / POSE_SPREAD)
