@@ -235,7 +235,7 @@ CASES = [
     Case("train no dataset", "train --obj-id 1", words=("no dataset",)),
     Case("train dataset missing", "train --dataset {case}/none --obj-id 1", words=("--dataset", "no such folder")),
     Case("train obj-id 99", TRAIN.replace("--obj-id 1", "--obj-id 99"), words=("--obj-id 99",)),
-    Case("train batch zero", TRAIN + " --batch-size 0", words=("batch_size",)),
+    Case("train batch zero", TRAIN + " --batch-size 0", words=("--batch-size", ">= 1")),
     Case("train iterations zero", TRAIN.replace("--iterations 1", "--iterations 0"), words=("iterations",)),
     Case("train minutes negative", TRAIN + " --minutes -1", words=("minutes",)),
     Case("train device cuda:99", TRAIN + " --device cuda:99", words=("--device",)),
@@ -264,8 +264,8 @@ CASES = [
     Case("predict bad K", "predict --checkpoints {base}/junk.bin --image {base}/box.ply --K 1,2,3 --boxes "
          "{base}/garbage.json --out {out}", words=("--K",)),
     Case("predict iterations zero", PRED + " --iterations 0", words=("iterations", ">= 1")),
-    Case("predict threshold-px zero", PRED + " --threshold-px 0", words=("threshold_px", "> 0")),
-    Case("predict mask-threshold one", PRED + " --mask-threshold 1", words=("mask_threshold",)),
+    Case("predict threshold-px zero", PRED + " --threshold-px 0", words=("--threshold-px", "> 0")),
+    Case("predict mask-threshold one", PRED + " --mask-threshold 1", words=("--mask-threshold",)),
     Case("predict strategy unknown", PRED + " --strategy x", words=("--strategy", "invalid choice")),
     Case("predict detector and gt-boxes", PRED + " --detector {base}/junk.bin", words=("not allowed with",)),
     Case("predict detector missing", "predict --checkpoints {base}/junk.bin --dataset {base}/ds --detector "

@@ -8,6 +8,7 @@ import dataclasses
 import pytest
 
 from hccepose import config
+from hccepose.cli.flags import flag_name
 from hccepose.config import ConfigError, InferenceSettings, TrainConfig, leaves
 
 
@@ -21,7 +22,7 @@ def test_every_leaf_setting_has_a_flag_on_the_train_command():
     flags = {opt for action in parser._actions for opt in action.option_strings}
     for path, f, _ in leaves(TrainConfig):
         if f.metadata.get("flag", True):
-            assert config.flag_name(path) in flags, path
+            assert flag_name(path) in flags, path
     assert {"--weighting", "--code-mask", "--augment-p", "--threads", "--warmup", "--recipe"} <= flags
     action = next(a for a in parser._actions if "--weighting" in a.option_strings)
     assert tuple(action.choices) == ("h0", "h1", "h3")
@@ -47,10 +48,10 @@ def test_an_older_flat_config_with_warmup_steps_keeps_its_warm_up_share():
 
 
 @pytest.mark.parametrize("changes, words", [
-    ({"batch_size": 0}, "batch_size must be >= 1"),
-    ({"augment_p": 1.5}, "augment_p must be <= 1"),
-    ({"lr": 0.0}, "lr must be > 0"),
-    ({"weighting": "h2"}, "weighting must be one of"),
+    ({"batch_size": 0}, "batch_size: must be >= 1"),
+    ({"augment_p": 1.5}, "augment_p: must be <= 1"),
+    ({"lr": 0.0}, "lr: must be > 0"),
+    ({"weighting": "h2"}, "weighting: must be one of"),
     ({"device": "tpu"}, "device must be auto, cpu"),
     ({"threads": "0"}, "threads must be"),
     ({"dzi_scale": [1.3, 0.7]}, "dzi_scale"),
@@ -122,9 +123,9 @@ def test_every_synth_setting_has_a_flag():
 def test_synth_config_ranges_come_from_its_fields():
     from hccepose.synth.generate import SynthConfig
 
-    with pytest.raises(ValueError, match="SynthConfig.jpg_quality must be <= 100"):
+    with pytest.raises(ValueError, match="jpg_quality: must be <= 100"):
         SynthConfig(out="x", objects=("drill",), jpg_quality=101).check()
-    with pytest.raises(ValueError, match="SynthConfig.width must be <= 8192"):
+    with pytest.raises(ValueError, match="width: must be <= 8192"):
         SynthConfig(out="x", objects=("drill",), width=9000).check()
 
 

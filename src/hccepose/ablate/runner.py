@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from hccepose.ablate.arms import INFERENCES, NETWORKS, STUDIES, parse_studies, units
+from hccepose.core.errors import RunError
 from hccepose.core.io import atomic_write_json, ensure_owned_or_new, mark_owned, remove_owned
 
 log = logging.getLogger(__name__)
@@ -240,7 +241,7 @@ def _train_stage(tcfg, run_dir: Path, key: dict) -> dict:  # noqa: ANN001
         atomic_write_json(run_dir / STARTED_FILE, key)
     result = train(tcfg, resume=resume)
     if result.status != "completed":
-        raise RuntimeError(f"{run_dir}: training stopped ({result.status}) after {result.steps} steps")
+        raise RunError(f"{run_dir}: training stopped ({result.status}) after {result.steps} steps")
     atomic_write_json(run_dir / DONE_FILE, key)
     return {"cached": False, "resumed": resume, "steps": result.steps, "seconds": round(result.seconds, 1)}
 
@@ -340,7 +341,7 @@ def _probe_seconds_per_step(cfg: AblationConfig, base: dict[str, Any], device: s
         result = train(train_config(probe, net, cfg.first_seed, Path(tmp) / "run", device))
     times = {r["step"]: r["elapsed_s"] for r in result.history if r.get("kind") == "train"}
     if PROBE_SKIP not in times or PROBE_STEPS not in times:
-        raise RuntimeError(f"--minutes: the timing probe logged no step times ({sorted(times)})")
+        raise RunError(f"--minutes: the timing probe logged no step times ({sorted(times)})")
     return (times[PROBE_STEPS] - times[PROBE_SKIP]) / (PROBE_STEPS - PROBE_SKIP)
 
 

@@ -12,6 +12,9 @@ import struct
 import sys
 import zipfile
 
+from hccepose.cli.flags import flag_name
+from hccepose.core.errors import ConfigError, HccePoseError
+
 # subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "synth": ("hccepose.cli.synth", "write a synthetic BOP dataset from meshes or built-in objects"),
@@ -30,16 +33,18 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-#: what bad input can raise, turned into the one-line error (exit 2); anything else is a bug and keeps its trace
+#: what bad input can raise, turned into the one-line error (exit 2): the project's own errors, ValueError and
+#: OSError (files), and the errors of a truncated or corrupt file. Anything else (a KeyError or RuntimeError deep in
+#: the code) is a bug and keeps its traceback.
 BAD_INPUT_ERRORS: tuple[type[BaseException], ...] = (
-    ValueError, OSError, KeyError, RuntimeError, MemoryError, pickle.UnpicklingError, zipfile.BadZipFile,
-    struct.error, EOFError,
+    HccePoseError, ValueError, OSError, MemoryError, pickle.UnpicklingError, zipfile.BadZipFile, struct.error,
+    EOFError,
 )
 
 
 def _message(exc: BaseException) -> str:
-    """One line: the exception's text (KeyError's repr quotes are dropped), else its type."""
-    text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+    """One line: the exception's text (a ConfigError's field named as its flag), else its type."""
+    text = exc.render(flag_name) if isinstance(exc, ConfigError) else str(exc)
     text = " ".join(text.split())  # one line
     if isinstance(exc, MemoryError):
         text = f"out of memory ({text or 'the requested size is too large'})"

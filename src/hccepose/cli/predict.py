@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hccepose import config
 from hccepose.bop.results import results_filename
+from hccepose.cli import flags
 from hccepose.cli._args import check_device, fraction, positive_int
 from hccepose.config import InferenceSettings
 from hccepose.core.io import check_plain_name
@@ -55,7 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "memory; .onnx files from 'hccepose export' need it) [torch]")
     parser.add_argument("--pnp-threads", dest="pnp_threads", type=positive_int, default=1,
                         help="PnP of this many instances of an image at once (threads) [1]")
-    config.add_arguments(parser.add_argument_group("inference settings (split and --image mode)"),
+    flags.add_arguments(parser.add_argument_group("inference settings (split and --image mode)"),
                          InferenceSettings)
     parser.add_argument("--drop-low-confidence", action="store_true",
                         help="leave poses below --min-confidence out of the results CSV (by default they are "
@@ -90,7 +90,7 @@ def parse_K(text: str) -> np.ndarray:
 
 def settings_from_args(args: argparse.Namespace) -> InferenceSettings:
     """The InferenceSettings of the flags given over the defaults (ConfigError naming a bad value)."""
-    return InferenceSettings(**config.values_from_args(args, InferenceSettings))
+    return InferenceSettings(**flags.values_from_args(args, InferenceSettings))
 
 
 def check_args(args: argparse.Namespace) -> None:

@@ -6,7 +6,7 @@ import argparse
 import json
 import logging
 
-from hccepose import config
+from hccepose.cli import flags
 from hccepose.cli._args import fraction, image_side, non_negative_int, positive_int
 from hccepose.core.io import check_plain_name
 from hccepose.synth.generate import SynthConfig, generate_split
@@ -41,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=positive_int, default=1, help="processes (one scene each at a time) [1]")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing split folder")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    config.add_arguments(parser, SynthConfig, skip=HAND_WRITTEN)  # every other setting, from its field
+    flags.add_arguments(parser, SynthConfig, skip=HAND_WRITTEN)  # every other setting, from its field
 
 
 #: SynthConfig fields with the hand-written flags above (their own names, types and range messages)
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         textures_dir=args.textures_dir,
         min_visib=args.min_visib, workers=args.workers, first_scene_id=args.first_scene_id,
         overwrite=args.overwrite, progress=not args.no_progress,
-        **{k: tuple(v) if isinstance(v, list) else v for k, v in config.values_from_args(args, SynthConfig).items()
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in flags.values_from_args(args, SynthConfig).items()
            if k not in HAND_WRITTEN})
     summary = generate_split(cfg)  # SynthError is a RuntimeError: the CLI's one error path reports it
     print(json.dumps(summary.as_dict()))

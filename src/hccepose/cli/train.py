@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 
 from hccepose import config
 from hccepose.bop.models_info import load_models_info
+from hccepose.cli import flags
 from hccepose.cli._args import check_device
 from hccepose.config import ConfigError, TrainConfig, read_mapping
 from hccepose.core.io import check_plain_name
@@ -46,7 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --obj-ids: ONE network for all the listed objects into --out ('film': the "
                              "decoder conditioned on the object, or 'heads': per-object output heads on one trunk) "
                              "[film]")
-    config.add_arguments(parser, TrainConfig)
+    flags.add_arguments(parser, TrainConfig)
 
 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
@@ -55,7 +56,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     if getattr(args, "config", None):
         data = config.merge(config.nest(TrainConfig, data, "--recipe"),
                             config.nest(TrainConfig, read_mapping(args.config), args.config))
-    data = config.merge(config.nest(TrainConfig, data, "settings"), config.values_from_args(args, TrainConfig))
+    data = config.merge(config.nest(TrainConfig, data, "settings"), flags.values_from_args(args, TrainConfig))
     cfg = TrainConfig.from_dict(data, source=args.config or "command line")
     if not cfg.data.dataset:
         raise ConfigError("no dataset: give --dataset DIR (or 'dataset' in the config file)")

@@ -4,15 +4,14 @@ generated from the fields.
 :class:`TrainConfig` holds every setting of one training run in sections (``data``, ``network``, ``loss``,
 ``optim``, ``validation``, ``run``); :class:`InferenceSettings` those of the Estimator. Each leaf field carries
 its constraints and help text in its metadata (:func:`setting`); :func:`validate` checks them all, and
-:func:`add_arguments` turns every leaf into a command-line flag (``--batch-size`` for ``optim.batch_size``), so a
-setting cannot exist without its flag. Leaf names are unique across a config's sections, so a flat mapping
+``hccepose.cli.flags`` turns every leaf into a command-line flag, so a setting cannot exist without its
+flag. Leaf names are unique across a config's sections, so a flat mapping
 (the format of configs and checkpoints written before the sections existed) still loads: each key goes to the
 section that has it. An unknown key or a value of the wrong type raises :class:`ConfigError` naming the source
 and the key. This module does not import torch.
 """
 
 from hccepose.config.files import dump_config, load_config, read_mapping, save_config
-from hccepose.config.flags import add_arguments, flag_name, values_from_args
 from hccepose.config.schema import (
     ConfigError,
     check_fields,
@@ -47,8 +46,8 @@ from hccepose.config.settings import (
 __all__ = [
     "CODE_MASKS", "LR_SCHEDULES", "PRESETS", "RECIPES", "REFINE_ERRORS", "SCHEMES", "STRATEGIES", "WEIGHTINGS",
     "ConfigError", "DataSettings", "InferenceSettings", "LossSettings", "NetworkSettings", "OptimSettings",
-    "RunSettings", "TrainConfig", "ValidationSettings", "add_arguments", "check_fields", "dump_config", "flag_name",
+    "RunSettings", "TrainConfig", "ValidationSettings", "check_fields", "dump_config",
     "from_dict", "leaves", "load_config", "merge", "nest", "read_mapping", "recipe", "save_config", "setting",
     "to_dict",
-    "validate", "values_from_args",
+    "validate",
 ]

@@ -10,9 +10,7 @@ import typing
 from dataclasses import field
 from typing import Any
 
-
-class ConfigError(ValueError):
-    """A config file or mapping that does not fit its dataclass (names the source and the key)."""
+from hccepose.core.errors import ConfigError
 
 
 def setting(default: Any = dataclasses.MISSING, *, help: str, choices: tuple | None = None,  # noqa: A002
@@ -49,17 +47,17 @@ def _check_value(path: str, meta: dict, value: Any) -> None:
     if value is None:
         return
     if meta.get("choices") and value not in meta["choices"]:
-        raise ConfigError(f"{path} must be one of {meta['choices']}, got {value!r}")
+        raise ConfigError(f"must be one of {meta['choices']}, got {value!r}", field=path)
     values = value if isinstance(value, (list, tuple)) else [value]
     for v in values:
         if not isinstance(v, (int, float)) or isinstance(v, bool):
             continue
         if meta.get("min") is not None and v < meta["min"]:
-            raise ConfigError(f"{path} must be >= {meta['min']}, got {value!r}")
+            raise ConfigError(f"must be >= {meta['min']}, got {value!r}", field=path)
         if meta.get("max") is not None and v > meta["max"]:
-            raise ConfigError(f"{path} must be <= {meta['max']}, got {value!r}")
+            raise ConfigError(f"must be <= {meta['max']}, got {value!r}", field=path)
         if meta.get("above") is not None and not v > meta["above"]:
-            raise ConfigError(f"{path} must be > {meta['above']}, got {value!r}")
+            raise ConfigError(f"must be > {meta['above']}, got {value!r}", field=path)
 
 
 def check_fields(cfg: Any, prefix: str = "") -> None:
@@ -211,7 +209,9 @@ def from_dict(cls: type, data: dict[str, Any], source: str = "config") -> Any:
     try:
         return cls(**kwargs)
     except ConfigError as e:
-        raise ConfigError(f"{source}: {e}") from e
+        if e.source is not None:
+            raise
+        raise ConfigError(e.message, field=e.field, source=source) from e
 
 
 def _build_section(cls: type, data: Any, where: str) -> Any:

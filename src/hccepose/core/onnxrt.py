@@ -8,13 +8,15 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from hccepose.core.errors import RunError
+
 
 def onnxruntime_module() -> Any:
     """The onnxruntime module; RuntimeError saying which extra to install when it is missing."""
     try:
         import onnxruntime
     except ImportError as exc:
-        raise RuntimeError("the onnxruntime runtime needs the 'onnx' extra: pip install 'hccepose[onnx]'") from exc
+        raise RunError("the onnxruntime runtime needs the 'onnx' extra: pip install 'hccepose[onnx]'") from exc
     return onnxruntime
 
 
@@ -40,7 +42,7 @@ def providers(device: str = "cpu") -> list[str]:
     ort = onnxruntime_module()
     if device.startswith("cuda"):
         if "CUDAExecutionProvider" not in ort.get_available_providers():
-            raise RuntimeError(f"device {device!r}: this onnxruntime has no CUDAExecutionProvider (install "
+            raise RunError(f"device {device!r}: this onnxruntime has no CUDAExecutionProvider (install "
                                f"onnxruntime-gpu)")
         return ["CUDAExecutionProvider", "CPUExecutionProvider"]
     return ["CPUExecutionProvider"]

@@ -39,6 +39,7 @@ from hccepose.bop.errors import BopFormatError
 from hccepose.bop.images import read_mask, read_rgb
 from hccepose.core import codec
 from hccepose.core.crops import warp_image, warp_mask
+from hccepose.core.errors import RunError
 from hccepose.core.geometry import CropBox
 from hccepose.core.images import normalise_images
 from hccepose.core.model_info import ModelInfo
@@ -119,7 +120,7 @@ class CropDataset(Dataset):
                 inst = self.instances[i]
                 log.warning("skipping instance %d (scene %d, image %d, gt %d): %s", i, inst.scene_id, inst.im_id,
                             inst.gt_id, exc)
-        raise RuntimeError(f"CropDataset: {self.max_retries + 1} consecutive unreadable instances from index "
+        raise RunError(f"CropDataset: {self.max_retries + 1} consecutive unreadable instances from index "
                            f"{index}; see the warnings above")
 
     def _read(self, inst: TrainInstance) -> tuple[np.ndarray, np.ndarray]:

@@ -44,6 +44,7 @@ import numpy as np
 from hccepose.config import ConfigError, InferenceSettings
 from hccepose.core import codec
 from hccepose.core.crops import crop_mask_to_image, warp_image
+from hccepose.core.errors import RunError
 from hccepose.core.geometry import CropBox, crop_pixel_grid, square_crop
 from hccepose.core.model_info import ModelInfo
 from hccepose.detect.boxes import BoxDetection
@@ -266,7 +267,7 @@ class Estimator:
             import torch
 
             if not torch.cuda.is_available():
-                raise RuntimeError(f"device {device!r} requested but CUDA is not available")
+                raise RunError(f"device {device!r} requested but CUDA is not available")
         check_runtime(runtime)
         settings = inference_settings(settings, **{k: v for k, v in kwargs.items() if k in _SETTING_NAMES})
         options = {k: v for k, v in kwargs.items() if k not in _SETTING_NAMES}

@@ -41,6 +41,7 @@ from hccepose.bop.images import DEPTH_MAX
 from hccepose.bop.models_dir import load_models_dir, write_models_dir
 from hccepose.bop.scene_files import load_camera_json
 from hccepose.config import check_fields, setting
+from hccepose.core.errors import RunError
 from hccepose.core.io import check_plain_name, is_owned, mark_owned, remove_owned
 from hccepose.mesh import Mesh
 from hccepose.render import render_rgb
@@ -71,7 +72,7 @@ MADE_BY = "hccepose synth"
 MAX_IMAGE_SIDE = 8192
 
 
-class SynthError(RuntimeError):
+class SynthError(RunError):
     """The generator could not make a valid image (e.g. no camera sees a target after many tries)."""
 
 

@@ -35,6 +35,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from hccepose.bop import BopDataset
+from hccepose.core.errors import RunError
 from hccepose.core.images import normalise_images
 from hccepose.core.threads import ThreadGovernor
 from hccepose.data.augment import seed_ops
@@ -335,7 +336,7 @@ def train_detector(cfg: DetectorTrainConfig, resume: bool = False) -> DetectorTr
             if losses is None:  # the batch is used up without an update (a resumed run skips it too)
                 bad_in_row += 1
                 if bad_in_row >= 10:
-                    raise RuntimeError(f"detector training diverged: 10 non-finite losses in a row by step {step}")
+                    raise RunError(f"detector training diverged: 10 non-finite losses in a row by step {step}")
                 continue
             bad_in_row = 0
             window.append(losses)

@@ -1,4 +1,5 @@
-"""Command-line flags generated from a settings class: one flag per leaf setting, so none can miss its flag."""
+"""Command-line flags generated from a settings class: one flag per leaf setting, so none can miss its flag; and
+the one place a setting's field name becomes its flag (:func:`flag_name`, used to render a ConfigError)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import types
 import typing
 from typing import Any
 
-from hccepose.config.schema import leaves
+from hccepose.config import leaves
 
 
 def flag_name(path: str) -> str:
