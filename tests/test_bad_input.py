@@ -460,7 +460,7 @@ def test_cuda_unavailable_names_the_argument(base, monkeypatch, capsys):
     code = cli.main(["predict", "--checkpoints", str(base / "junk.bin"), "--dataset", str(base / "ds"),
                      "--gt-boxes", "--out", str(base / "cuda_out"), "--device", "cuda"])
     err = capsys.readouterr().err
-    assert code == 2 and "--device cuda: CUDA is not available" in err
+    assert code == 2 and "--device: cuda: CUDA is not available" in err
 
 
 # ------------------------------------------------------------------------------------------------ safe outputs

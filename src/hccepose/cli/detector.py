@@ -122,7 +122,7 @@ def _predict(args: argparse.Namespace) -> int:
     from hccepose.detect.files import select_for_targets
     from hccepose.detect.predictor import Detector, detect_split
 
-    check_device(args.device, "--device")
+    check_device(args.device)
     check_plain_name(args.split, "--split")
     dataset = BopDataset(args.dataset)
     detector = Detector.from_checkpoint(args.checkpoint, device=args.device, min_score=args.min_score,

@@ -13,6 +13,8 @@ from typing import Any
 import torch
 import torch.distributed as dist
 
+from hccepose.core import devices
+
 
 @dataclass
 class DistContext:
@@ -55,14 +57,9 @@ def close_distributed(ctx: DistContext) -> None:
 
 
 def resolve_device(name: str, local_rank: int = 0) -> torch.device:
-    """"auto" -> CUDA when available (this rank's GPU under DDP), else CPU."""
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name.startswith("cuda"):
-        if not torch.cuda.is_available():
-            raise ValueError(f"device {name!r} asked for but CUDA is not available on this machine")
-        return torch.device(name if ":" in name else f"cuda:{local_rank}")
-    return torch.device("cpu")
+    """"auto" -> CUDA when available (this rank's GPU under DDP), else CPU; as a torch.device
+    (:func:`hccepose.core.devices.resolve_device`)."""
+    return torch.device(devices.resolve_device(name, local_rank))
 
 
 def all_true(flag: bool, ctx: DistContext, device: torch.device) -> bool:
