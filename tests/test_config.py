@@ -110,10 +110,9 @@ def test_every_synth_setting_has_a_flag():
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     dests = {action.dest for action in parser._actions}
-    renamed = {"models_dir": "models", "targets_per_scene": "targets", "progress": "no_progress"}
     for path, f, _ in leaves(SynthConfig):
         if f.metadata.get("flag", True):
-            assert renamed.get(path, path) in dests, path
+            assert path in dests, path  # a hand-written flag's dest is its field's name too
     assert set(HAND_WRITTEN) <= {p for p, _, _ in leaves(SynthConfig)}
     args = parser.parse_args(["--objects", "drill", "--out", "x", "--jpg-quality", "80", "--K", "500", "500", "80",
                               "60"])

@@ -36,8 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, .
         if base is bool:
             kwargs["action"] = argparse.BooleanOptionalAction
         elif origin in (list, tuple):
-            item = typing.get_args(base)[0]
-            kwargs.update(type=item, nargs=len(typing.get_args(base)) if origin is tuple else "+")
+            item, fixed = typing.get_args(base)[0], origin is tuple and typing.get_args(base)[-1] is not Ellipsis
+            kwargs.update(type=item, nargs=len(typing.get_args(base)) if fixed else "+")  # tuple[int, ...]: "+"
         else:
             kwargs["type"] = base
         if meta.get("choices"):

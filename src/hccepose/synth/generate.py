@@ -40,12 +40,13 @@ from hccepose.bop import (
 from hccepose.bop.images import DEPTH_MAX
 from hccepose.bop.models_dir import load_models_dir, write_models_dir
 from hccepose.bop.scene_files import load_camera_json
-from hccepose.config import check_fields, setting
-from hccepose.core.errors import RunError
+from hccepose.config import setting, validate
+from hccepose.core.errors import ConfigError, MissingPathError, RunError
 from hccepose.core.io import check_plain_name, is_owned, mark_owned, remove_owned
 from hccepose.mesh import Mesh
 from hccepose.render import render_rgb
 from hccepose.synth.annotate import ImageAnnotation, annotate_image, projected_window
+from hccepose.synth.objects import BUILTIN_OBJECTS, builtin_object
 from hccepose.synth.scene import (
     PLACEMENTS,
     CameraPose,
@@ -76,29 +77,36 @@ class SynthError(RunError):
     """The generator could not make a valid image (e.g. no camera sees a target after many tries)."""
 
 
-@dataclass
+class OutputExistsError(ConfigError, FileExistsError):
+    """A file or folder synth would write exists and may not be replaced (``field``: the setting to change)."""
+
+
+@dataclass(frozen=True)
 class SynthConfig:
     """Everything that defines a synthetic split. Give ``models_dir`` (a BOP models/ folder) or ``objects``
     (built-in object names, ids 1, 2, ... in the order given). ``obj_ids`` restricts the targets (default:
     all models). Ranges are (low, high)."""
 
     out: str | Path = setting(help="dataset folder to write into")
-    split: str = setting("train_pbr", help="split folder name")
+    split: str = setting("train_pbr", help="split folder name (rgb as .jpg for *_pbr splits, else .png, unless "
+                                           "rgb_format; test* splits also get test_targets_bop19.json)")
     scenes: int = setting(1, help="number of scenes (layouts)", min=1)
     images_per_scene: int = setting(10, help="cameras per scene", min=1)
     seed: int = setting(0, help="random seed; one seed gives identical files", min=0)
-    models_dir: str | Path | None = setting(None, help="BOP models/ folder")
+    models_dir: str | Path | None = setting(None, help="BOP models/ folder (obj_XXXXXX.ply [+ models_info.json])")
     objects: tuple[str, ...] = setting((), help="built-in objects (ids 1, 2, ... in this order)")
-    obj_ids: tuple[int, ...] | None = setting(None, help="target objects (default: all)")
-    width: int = setting(640, help="image width", min=1, max=MAX_IMAGE_SIDE)
-    height: int = setting(480, help="image height", min=1, max=MAX_IMAGE_SIDE)
+    obj_ids: tuple[int, ...] | None = setting(None, help="target objects (default: all)", min=1)
+    width: int = setting(640, help="image width (pixels)", min=8, max=MAX_IMAGE_SIDE)
+    height: int = setting(480, help="image height (pixels)", min=8, max=MAX_IMAGE_SIDE)
     K: tuple[float, float, float, float] | None = setting(None, help="fx, fy, cx, cy (default: BOP-like for the size)")
     targets_per_scene: tuple[int, int] = setting((2, 5), help="target instances per scene (low, high)", min=1)
     distractors: int = setting(3, help="procedural distractor objects per scene", min=0)
-    placement: str = setting("mixed", help="mixed (random orientations, some in the air) or resting (stable poses "
-                                           "on the plane)", choices=PLACEMENTS)
-    textures_dir: str | Path | None = setting(None, help="images for backgrounds and textures")
-    min_visib: float = setting(0.1, help="visible fraction from which an instance counts as visible", min=0, max=1)
+    placement: str = setting("mixed", help="mixed: random orientations on, above and off the plane; resting: every "
+                                           "object in a stable resting pose on the plane, as physics would drop it",
+                             choices=PLACEMENTS)
+    textures_dir: str | Path | None = setting(None, help="images for backgrounds and textures (else procedural)")
+    min_visib: float = setting(0.1, help="an image needs a target with at least this visible fraction; from it an "
+                                         "instance counts as visible", min=0, max=1)
     visib_delta: float = setting(5.0, help="BOP's visibility tolerance (mm)", min=0)
     depth_scale: float = setting(0.1, help="depth PNG units in mm", above=0)
     depth_sensor: str = setting("perfect", help="depth images: perfect (the z-buffer) or realistic (noise growing "
@@ -111,35 +119,36 @@ class SynthConfig:
     first_scene_id: int = setting(0, help="id of the first scene", min=0)
     max_camera_tries: int = setting(50, help="cameras tried per image before giving up", min=1)
     max_layout_tries: int = setting(20, help="layouts tried per scene before giving up", min=1)
-    workers: int = setting(1, help="synthesis processes", min=1)
+    workers: int = setting(1, help="synthesis processes (one scene each at a time)", min=1)
     overwrite: bool = setting(False, help="replace a split folder this program made")
     progress: bool = setting(True, help="a progress bar")
     layout: LayoutParams = setting(default_factory=LayoutParams, flag=False,
                                    help="targets_per_scene/distractors/placement: above")
 
-    def check(self) -> None:
-        """Raise ValueError naming the bad field: the fields' own ranges (``config.validate``), then the rules
-        that join fields."""
-        def need(cond: bool, name: str, msg: str) -> None:
-            if not cond:
-                raise ValueError(f"SynthConfig.{name}: {msg}, got {getattr(self, name)!r}")
-
-        need((self.models_dir is None) != (not self.objects), "models_dir",
-             "give exactly one of models_dir (--models) and objects (--objects)")
+    def __post_init__(self) -> None:
+        """The fields' own limits (:func:`validate`), then the rules its metadata cannot say (ConfigError naming
+        the field)."""
+        validate(self)
+        if (self.models_dir is None) == (not self.objects):
+            raise ConfigError("give exactly one of models_dir (a models/ folder) and objects (built-in names)",
+                              field="models_dir")
+        unknown = [name for name in self.objects if name not in BUILTIN_OBJECTS]
+        if unknown:
+            raise ConfigError(f"unknown built-in object(s) {unknown}; choose from {sorted(BUILTIN_OBJECTS)}",
+                              field="objects")
         try:
-            check_plain_name(self.split, "SynthConfig.split")
+            check_plain_name(self.split, "split")
         except ValueError:
-            need(False, "split", "must be a plain folder name like train_pbr or test (no '/', '.', '..')")
-        for name in ("scenes", "images_per_scene", "width", "height", "supersample", "workers", "seed",
-                     "distractors", "first_scene_id", "max_camera_tries", "max_layout_tries"):
-            v = getattr(self, name)
-            need(isinstance(v, int) and not isinstance(v, bool), name, "must be an integer")
-        check_fields(self, "SynthConfig.")
+            raise ConfigError(f"{self.split!r} must be a plain name, a folder like train_pbr or test (no '/', '.', "
+                              f"'..')", field="split") from None
         lo, hi = self.targets_per_scene
-        need(lo <= hi, "targets_per_scene", "must be (low, high) with 1 <= low <= high")
-        need(self.K is None or (len(self.K) == 4 and self.K[0] > 0 and self.K[1] > 0), "K",
-             "must be (fx, fy, cx, cy) with fx, fy > 0")
-        need(self.obj_ids is None or len(self.obj_ids) > 0, "obj_ids", "must list at least one id")
+        if lo > hi:
+            raise ConfigError(f"must be (low, high) with 1 <= low <= high, got {self.targets_per_scene!r}",
+                              field="targets_per_scene")
+        if self.K is not None and not (len(self.K) == 4 and self.K[0] > 0 and self.K[1] > 0):
+            raise ConfigError(f"must be (fx, fy, cx, cy) with fx, fy > 0, got {self.K!r}", field="K")
+        if self.obj_ids is not None and len(self.obj_ids) == 0:
+            raise ConfigError("must list at least one id", field="obj_ids")
 
     @property
     def rgb_ext(self) -> str:
@@ -194,27 +203,23 @@ def load_objects(cfg: SynthConfig) -> tuple[dict[int, Mesh], dict[int, ModelInfo
     if cfg.models_dir is not None:
         models_dir = Path(cfg.models_dir)
         if not models_dir.is_dir():
-            raise FileNotFoundError(f"--models {models_dir}: not a folder")
+            raise MissingPathError(f"not a folder: {models_dir}", field="models_dir")
         if not (models_dir / "models_info.json").is_file():
-            log.warning("--models %s has no models_info.json: computing diameters and boxes from the meshes "
+            log.warning("models folder %s has no models_info.json: computing diameters and boxes from the meshes "
                         "(no symmetries)", models_dir)
         meshes, infos = load_models_dir(models_dir)
-        where = f"--models {models_dir}"
+        where, field = f"the models folder {models_dir}", "models_dir"
     else:
-        from hccepose.synth.objects import BUILTIN_OBJECTS, builtin_object
-
         meshes, infos = {}, {}
         for k, name in enumerate(cfg.objects, start=1):
-            if name not in BUILTIN_OBJECTS:
-                raise ValueError(f"--objects: unknown built-in object {name!r}; choose from {sorted(BUILTIN_OBJECTS)}")
             meshes[k], infos[k] = builtin_object(name)
-        where = f"--objects {' '.join(cfg.objects)} (ids 1..{len(cfg.objects)})"
+        where, field = f"the built-in objects {' '.join(cfg.objects)} (ids 1..{len(cfg.objects)})", "objects"
     if not meshes:
-        raise ValueError(f"{where}: no models")
+        raise ConfigError(f"{where}: no models", field=field)
     ids = sorted(meshes) if cfg.obj_ids is None else [int(i) for i in cfg.obj_ids]
     missing = [i for i in ids if i not in meshes]
     if missing:
-        raise ValueError(f"--obj-ids: object id(s) {missing} not in {where} (it has {sorted(meshes)})")
+        raise ConfigError(f"object id(s) {missing} not in {where} (it has {sorted(meshes)})", field="obj_ids")
     return meshes, infos, ids
 
 
@@ -274,7 +279,7 @@ def _try_camera(ctx: _Context, rng: np.random.Generator, layout: SceneLayout):
 
 
 #: the sensor model's random stream is SeedSequence([seed, scene_id, im_id, SENSOR_STREAM]), apart from the
-#: scene's, so that the rgb, masks and poses do not depend on --depth-sensor
+#: scene's, so that the rgb, masks and poses do not depend on the depth sensor chosen
 SENSOR_STREAM = 7
 
 
@@ -351,8 +356,8 @@ def _generate_scene(ctx: _Context, scene_id: int, on_image=None) -> _SceneResult
         shutil.rmtree(scene_dir)
     raise SynthError(
         f"scene {scene_id}: no camera saw a target object with visib_fract >= {cfg.min_visib} "
-        f"({cfg.max_camera_tries} cameras for each of {cfg.max_layout_tries} layouts); lower --min-visib, "
-        f"use fewer --distractors, or check the models' size (mm)")
+        f"({cfg.max_camera_tries} cameras for each of {cfg.max_layout_tries} layouts); lower min_visib, "
+        f"use fewer distractors, or check the models' size (mm)")
 
 
 _WORKER_CTX: _Context | None = None
@@ -402,7 +407,7 @@ def _run_pool(ctx: _Context, scene_ids: list[int], bar: tqdm) -> list[_SceneResu
                         results.append(fut.result())
                     except BrokenProcessPool as e:
                         raise SynthError(f"a worker process died while writing scene {sid} (crash or out of "
-                                         f"memory); try --workers 1 to see the error") from e
+                                         f"memory); try one worker (workers=1) to see the error") from e
         finally:
             for fut in pending:
                 fut.cancel()
@@ -415,13 +420,14 @@ def _prepare_output(cfg: SynthConfig, meshes: dict[int, Mesh], infos: dict[int, 
     split_dir = out / cfg.split
     if split_dir.exists() and (not split_dir.is_dir() or any(split_dir.iterdir())):
         if not cfg.overwrite:
-            raise FileExistsError(f"{split_dir} exists and is not empty; pass --overwrite (overwrite=True) "
-                                  f"to replace it")
-        remove_owned(split_dir, "--overwrite")  # only a split folder synth made (it carries the marker)
+            raise OutputExistsError(f"{split_dir} exists and is not empty; set overwrite to replace it",
+                                    field="overwrite")
+        remove_owned(split_dir, "overwrite")  # only a split folder synth made (it carries the marker)
     targets = out / "test_targets_bop19.json"
     if cfg.is_test and targets.is_file() and not is_owned(out):
-        raise FileExistsError(f"{targets} exists and was not written by hccepose (the dataset root carries no "
-                              f"marker); refusing to overwrite it: write the test split into another --out")
+        raise OutputExistsError(f"{targets} exists and was not written by hccepose (the dataset root carries no "
+                                f"marker); refusing to overwrite it: write the test split into another folder",
+                                field="out")
     if not out.exists() or (out.is_dir() and not any(out.iterdir())):
         mark_owned(out, MADE_BY, what="dataset")  # a dataset root synth creates is its own
     mark_owned(split_dir, MADE_BY, what="split", split=cfg.split, seed=cfg.seed)
@@ -433,8 +439,9 @@ def _prepare_output(cfg: SynthConfig, meshes: dict[int, Mesh], infos: dict[int, 
     if (out / "camera.json").is_file() and not is_owned(out):
         old = load_camera_json(out / "camera.json")
         if (old.width, old.height) != (cfg.width, cfg.height) or not np.allclose(old.K, K):
-            raise FileExistsError(f"{out / 'camera.json'} (not written by hccepose) has another camera "
-                                  f"({old.width}x{old.height}); refusing to overwrite it: write into another --out")
+            raise OutputExistsError(f"{out / 'camera.json'} (not written by hccepose) has another camera "
+                                    f"({old.width}x{old.height}); refusing to overwrite it: write into another "
+                                    f"folder", field="out")
     write_camera_json(out / "camera.json", camera)
     return split_dir
 
@@ -442,7 +449,6 @@ def _prepare_output(cfg: SynthConfig, meshes: dict[int, Mesh], infos: dict[int, 
 def generate_split(cfg: SynthConfig) -> SynthSummary:
     """Write ``cfg.out/cfg.split`` (scenes ``first_scene_id ..``), ``models/`` and ``models_eval/`` (the same
     meshes), ``camera.json`` and, for test splits, ``test_targets_bop19.json``. Returns what was written."""
-    cfg.check()
     meshes, infos, obj_ids = load_objects(cfg)
     textures = TextureSource(cfg.textures_dir)
     K = camera_matrix(cfg)

@@ -8,6 +8,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from hccepose.core.errors import ConfigError, MissingPathError
+
 PROCEDURAL_KINDS = ("noise", "gradient", "checker", "stripes")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
@@ -75,13 +77,14 @@ def procedural_texture(rng: np.random.Generator, height: int, width: int, kind: 
 
 
 def list_images(folder: str | Path) -> list[Path]:
-    """Image files of a folder (recursive), sorted so that the choice from a seed is reproducible."""
+    """Image files of a folder (recursive), sorted so that the choice from a seed is reproducible (the folder is
+    ``SynthConfig.textures_dir``: a missing or empty one is a ConfigError naming that field)."""
     folder = Path(folder)
     if not folder.is_dir():
-        raise FileNotFoundError(f"--textures-dir {folder}: not a folder")
+        raise MissingPathError(f"not a folder: {folder}", field="textures_dir")
     files = sorted(p for p in folder.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
     if not files:
-        raise ValueError(f"--textures-dir {folder}: holds no images ({', '.join(IMAGE_SUFFIXES)})")
+        raise ConfigError(f"{folder} holds no images ({', '.join(IMAGE_SUFFIXES)})", field="textures_dir")
     return files
 
 
