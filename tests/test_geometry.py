@@ -1,4 +1,5 @@
-"""hccepose.core.geometry: crop <-> image pixel mapping, symmetry expansion, label-pose canonicaliser."""
+"""hccepose.core.geometry: crop <-> image pixel mapping, symmetry expansion, label-pose canonicaliser, rotation
+check and mask boxes."""
 
 from __future__ import annotations
 
@@ -7,14 +8,19 @@ import numpy as np
 import pytest
 
 from hccepose.core.geometry import (
+    EMPTY_BOX,
+    ROTATION_TOL,
     CropBox,
     canonical_label_pose,
     crop_affine,
     crop_camera,
     crop_pixel_grid,
+    is_rotation,
+    mask_box,
     pose_distance,
     project,
     rotation_about_axis,
+    rotation_problem,
     square_crop,
     symmetry_transforms,
 )
@@ -217,3 +223,49 @@ def test_canonical_bad_pose_raises() -> None:
         symmetry_transforms(_info(disc=[np.eye(3)]))
     with pytest.raises(ValueError, match="max_sym_disc_step"):
         symmetry_transforms(_info(), max_sym_disc_step=0.0)
+
+
+# ---------------------------------------------------------------------------------------- rotations, mask boxes
+
+
+def test_is_rotation_accepts_rotations_and_rounded_ones():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        R = rotation_about_axis(rng.normal(size=3), rng.uniform(-np.pi, np.pi))
+        assert is_rotation(R) and rotation_problem(R) is None
+        assert is_rotation(np.round(R, 4))  # BOP files written with 4 decimals still read
+    assert is_rotation(np.eye(3))
+
+
+def test_is_rotation_rejects_scaling_reflection_shear_and_nan():
+    assert rotation_problem(np.diag([1.0, 2.0, 1.0])).startswith("not orthonormal")
+    assert rotation_problem(np.diag([-1.0, 1.0, 1.0])) == "not a rotation (det = -1)"
+    shear = np.eye(3)
+    shear[0, 1] = 10 * ROTATION_TOL
+    assert not is_rotation(shear)
+    nan = np.eye(3)
+    nan[1, 1] = np.nan
+    assert rotation_problem(nan).startswith("not orthonormal")
+    assert not is_rotation(np.eye(2))
+
+
+def test_rotation_tolerance_is_the_largest_entry_of_RRt_minus_I():
+    e = 0.5 * ROTATION_TOL  # (1 + e)^2 - 1 ~ 2e: at the tolerance, just inside and just outside
+    assert is_rotation(np.diag([1.0 + 0.49 * ROTATION_TOL, 1.0, 1.0]))
+    assert not is_rotation(np.diag([1.0 + 0.51 * ROTATION_TOL, 1.0, 1.0]))
+    assert is_rotation(np.diag([1.0 + e, 1.0, 1.0]), tol=4 * ROTATION_TOL)
+    assert not is_rotation(np.diag([1.0 + e, 1.0, 1.0]), tol=0.1 * ROTATION_TOL)
+
+
+def test_mask_box_is_bops_inclusive_box():
+    mask = np.zeros((10, 12), dtype=bool)
+    assert mask_box(mask) == EMPTY_BOX == (-1, -1, -1, -1)
+    assert mask_box(mask, 5, 7) == EMPTY_BOX  # an empty mask has no box wherever it lies
+    mask[4, 3] = True
+    assert mask_box(mask) == (3, 4, 0, 0)  # one pixel: width and height 0
+    mask[6, 9] = True
+    mask[2, 5] = True
+    assert mask_box(mask) == (3, 2, 6, 4)
+    assert mask_box(mask, x0=10, y0=-2) == (13, 0, 6, 4)
+    assert mask_box(mask.astype(np.uint8) * 255) == (3, 2, 6, 4)
+    assert all(type(v) is int for v in mask_box(mask))

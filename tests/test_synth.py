@@ -14,10 +14,11 @@ import trimesh
 from hccepose.bop import BopDataset, load_test_targets
 from hccepose.bop.models_dir import load_models_dir, write_models_dir
 from hccepose.cli import main as cli_main
+from hccepose.core.geometry import mask_box
 from hccepose.mesh import Mesh
 from hccepose.render import render_object
 from hccepose.synth import SynthConfig, SynthError, generate_split
-from hccepose.synth.annotate import annotate_image, box_of
+from hccepose.synth.annotate import annotate_image
 from hccepose.synth.scene import LayoutParams, camera_plane, look_at, resting_poses, sample_camera, sample_layout
 from hccepose.synth.shapes import DISTRACTOR_SHAPES, box_mesh, distractor_mesh
 from hccepose.synth.textures import PROCEDURAL_KINDS, TextureSource, procedural_texture
@@ -253,14 +254,14 @@ def test_written_files_read_back_and_recount(dataset, models):
                 n_inst += 1
                 assert not (visib & ~mask).any()  # visible part of the full silhouette
                 assert info.px_count_visib == visib.sum()
-                assert tuple(info.bbox_visib) == box_of(visib)
+                assert tuple(info.bbox_visib) == mask_box(visib)
                 assert info.px_count_valid == (mask & (depth > 0)).sum()
                 assert info.px_count_all >= mask.sum()
                 assert info.visib_fract == pytest.approx(info.px_count_visib / info.px_count_all)
                 x, y, w, h = info.bbox_obj
                 if x >= 0 and y >= 0 and x + w < W and y + h < H:
                     assert info.px_count_all == mask.sum()
-                    assert tuple(info.bbox_obj) == box_of(mask)
+                    assert tuple(info.bbox_obj) == mask_box(mask)
                 # the model at the GT pose explains the mask, the written depth and the visibility
                 mesh = ds_mesh(models, gt.obj_id)
                 r = render_object(mesh, cam.K, gt.R, gt.t, W, H)

@@ -28,16 +28,13 @@ from hccepose.bop.errors import BopFormatError
 from hccepose.bop.models_dir import find_model_files
 from hccepose.bop.scene_files import GTInfo, GTInstance, load_camera_json
 from hccepose.bop.targets import load_image_targets, load_test_targets
+from hccepose.core.geometry import EMPTY_BOX, mask_box, rotation_problem
 from hccepose.core.model_info import ModelInfo
 
 #: visible-fraction histogram: 10 bins [0, 0.1), ..., [0.9, 1.0] (1.0 in the last)
 VISIB_BINS = 10
-#: |R R^T - I| and |det R - 1| above this flag a rotation
-ROTATION_TOL = 1e-3
 #: |visib_fract - px_count_visib / px_count_all| above this flags visib_fract
 VISIB_FRACT_TOL = 1e-3
-#: bbox_visib of an instance with no visible pixel (calc_gt_info.py writes it)
-NO_BOX = (-1, -1, -1, -1)
 
 
 @dataclass
@@ -92,21 +89,6 @@ class _Collector:
         except (BopFormatError, ValueError, OSError) as exc:
             self.add(str(exc))
             return default
-
-
-def _rotation_problem(R: np.ndarray) -> str | None:
-    err = float(np.abs(R @ R.T - np.eye(3)).max())
-    det = float(np.linalg.det(R))
-    if err > ROTATION_TOL or abs(det - 1.0) > ROTATION_TOL:
-        return f"is not a rotation (|R R^T - I| = {err:.2g}, det = {det:.4g})"
-    return None
-
-
-def _box_of(mask: np.ndarray) -> tuple[int, int, int, int]:
-    ys, xs = np.nonzero(mask)
-    if xs.size == 0:
-        return NO_BOX
-    return int(xs.min()), int(ys.min()), int(xs.max() - xs.min()), int(ys.max() - ys.min())
 
 
 class _SceneChecker:
@@ -174,9 +156,9 @@ class _SceneChecker:
             gts[im_id] = insts
             for gt_id, g in enumerate(insts):
                 where = f"{scene.gt_path}: image {im_id}, instance {gt_id}"
-                bad = _rotation_problem(g.R)
+                bad = rotation_problem(g.R)
                 if bad:
-                    out.add(f"{where}: field 'cam_R_m2c' {bad}")
+                    out.add(f"{where}: field 'cam_R_m2c' is {bad}")
                 if not g.t[2] > 0:
                     out.add(f"{where}: field 'cam_t_m2c' has z = {g.t[2]:.4g} mm: the object is not in front of "
                             f"the camera")
@@ -220,7 +202,7 @@ class _SceneChecker:
                     v = getattr(g, name)
                     if not 0 <= v <= g.px_count_all:
                         out.add(f"{where}: field '{name}' is {v}, outside [0, px_count_all = {g.px_count_all}]")
-                if g.bbox_visib != NO_BOX and (g.bbox_visib[2] < 0 or g.bbox_visib[3] < 0):
+                if g.bbox_visib != EMPTY_BOX and (g.bbox_visib[2] < 0 or g.bbox_visib[3] < 0):
                     out.add(f"{where}: field 'bbox_visib' has a negative size: {list(g.bbox_visib)}")
         return infos
 
@@ -283,7 +265,7 @@ class _SceneChecker:
             count = int(mask.sum())
             if count != g.px_count_visib:
                 out.add(f"{where}: field 'px_count_visib' is {g.px_count_visib} but {path.name} has {count} pixels")
-            box = _box_of(mask)
+            box = mask_box(mask)
             if count and box != g.bbox_visib:
                 out.add(f"{where}: field 'bbox_visib' is {list(g.bbox_visib)} but {path.name} spans {list(box)}")
 

@@ -18,18 +18,20 @@ from hccepose.bop._util import (
     write_json,
 )
 from hccepose.bop.errors import BopFormatError
+from hccepose.core.geometry import ROTATION_TOL, rotation_problem
 from hccepose.core.model_info import ContinuousSymmetry, ModelInfo
 
 _AXES = ("x", "y", "z")
-#: tolerance on |R R^T - I|, |det R - 1| and the bottom row [0, 0, 0, 1] of a discrete symmetry (the BOP
-#: files store 6-8 significant digits, so 1e-6 would reject real files; 1e-3 still rejects any scaling)
-RIGID_TOL = 1e-3
+#: tolerance on the bottom row [0, 0, 0, 1] of a discrete symmetry; its R is checked by
+#: :func:`hccepose.core.geometry.rotation_problem` (within ``ROTATION_TOL``, the same 1e-3: the BOP files store
+#: 6-8 significant digits, so 1e-6 would reject real files; 1e-3 still rejects any scaling)
+RIGID_TOL = ROTATION_TOL
 
 
 def validate_model_info(info: ModelInfo, where: str) -> None:
     """Range checks of one models_info entry: diameter > 0, every size > 0, each discrete symmetry a rigid
-    transform (R orthonormal with det +1, bottom row [0, 0, 0, 1], within RIGID_TOL). BopFormatError naming
-    ``where`` and the field."""
+    transform (R a rotation, bottom row [0, 0, 0, 1] within RIGID_TOL). BopFormatError naming ``where`` and the
+    field."""
     if not info.diameter > 0:
         raise BopFormatError(f"{where}: field 'diameter' must be > 0 (mm), got {info.diameter}")
     for a, size in zip(_AXES, info.size_xyz):
@@ -38,13 +40,11 @@ def validate_model_info(info: ModelInfo, where: str) -> None:
                                  f"bounding box cannot normalise object coordinates)")
     for i, S in enumerate(info.symmetries_discrete):
         name = f"symmetries_discrete[{i}]"
-        R = S[:3, :3]
-        ortho = float(np.abs(R @ R.T - np.eye(3)).max())
-        det = float(np.linalg.det(R))
+        problem = rotation_problem(S[:3, :3])
         bottom = float(np.abs(S[3] - np.array([0.0, 0.0, 0.0, 1.0])).max())
-        if ortho > RIGID_TOL or abs(det - 1.0) > RIGID_TOL or bottom > RIGID_TOL:
-            raise BopFormatError(f"{where}: field '{name}' is not a rigid transform (max |R R^T - I| = "
-                                 f"{ortho:.3g}, det R = {det:.6g}, bottom row {S[3].tolist()}; tolerance "
+        if problem or bottom > RIGID_TOL:
+            what = f"its R is {problem}" if problem else f"its bottom row is {S[3].tolist()}, not [0, 0, 0, 1]"
+            raise BopFormatError(f"{where}: field '{name}' is not a rigid transform ({what}; tolerance "
                                  f"{RIGID_TOL})")
 
 

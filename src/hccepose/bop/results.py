@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 
 from hccepose.bop.errors import BopFormatError
+from hccepose.core.geometry import rotation_problem
 from hccepose.core.io import atomic_write_text
 from hccepose.core.records import ArrayRecord, array_field
 
 HEADER = "scene_id,im_id,obj_id,score,R,t,time"
 _COLUMNS = HEADER.split(",")
-ROTATION_TOL = 1e-4  # max |R R^T - I| entry and |det R - 1| accepted as a rotation
 
 
 @dataclass(eq=False)
@@ -62,17 +62,6 @@ def parse_results_filename(name: str | Path) -> tuple[str, str, str, str | None]
     return parts[0], info[0], info[1], info[2] if len(info) == 3 else None
 
 
-def _check_rotation(R: np.ndarray) -> str | None:
-    """None if R is a rotation within ROTATION_TOL, else what is wrong."""
-    err = float(np.abs(R @ R.T - np.eye(3)).max())
-    det = float(np.linalg.det(R))
-    if err > ROTATION_TOL:
-        return f"not orthonormal (max |R R^T - I| = {err:.3g})"
-    if abs(det - 1.0) > ROTATION_TOL:
-        return f"not a rotation (det = {det:.6g})"
-    return None
-
-
 def _validate(results: list[PoseResult], where: list[str]) -> None:
     """Each pose finite and a rotation; one time per image. ``where[i]`` locates row i in messages."""
     times: dict[tuple[int, int], tuple[float, str]] = {}
@@ -80,7 +69,7 @@ def _validate(results: list[PoseResult], where: list[str]) -> None:
         for name, value in (("score", np.array([r.score])), ("R", r.R), ("t", r.t), ("time", np.array([r.time]))):
             if not np.isfinite(value).all():
                 raise BopFormatError(f"{w}: field '{name}' contains NaN/inf")
-        problem = _check_rotation(r.R)
+        problem = rotation_problem(r.R)
         if problem:
             raise BopFormatError(f"{w}: field 'R' is {problem}")
         key = (r.scene_id, r.im_id)

@@ -1,4 +1,4 @@
-"""Rigid transforms, projection and square crops.
+"""Rigid transforms, projection, square crops, rotation checks and mask boxes.
 
 Conventions (see ARCHITECTURE.md): poses map model to camera, ``x_cam = R @ x_model + t`` (mm);
 pixel (i, j) (column, row) has its centre at image point (u, v) = (i, j).
@@ -86,6 +86,48 @@ def project(K: np.ndarray, R: np.ndarray, t: np.ndarray, points: np.ndarray) -> 
     cam = transform_points(R, t, points)
     uvw = cam @ np.asarray(K, dtype=np.float64).T
     return uvw[:, :2] / uvw[:, 2:3]
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Rotations and mask boxes: the checks and the box every reader and writer of BOP files shares.
+
+#: Largest entry of |R R^T - I| a rotation may have. BOP files store R with 6-8 significant digits (some writers
+#: fewer), so a tight tolerance would reject real files; 1e-3 still rejects any scaling or shear.
+ROTATION_TOL = 1e-3
+
+#: BOP's box of an empty mask (scene_gt_info.json's ``bbox_obj`` / ``bbox_visib`` of an unseen instance).
+EMPTY_BOX = (-1, -1, -1, -1)
+
+
+def rotation_problem(R, tol: float = ROTATION_TOL) -> str | None:
+    """None when the 3x3 ``R`` is a rotation (max |R R^T - I| <= ``tol`` and det R > 0), else what is wrong,
+    in words (``"not orthonormal (...)"`` / ``"not a rotation (det = ...)"``). NaN / inf is not orthonormal."""
+    R = np.asarray(R, dtype=np.float64)
+    if R.shape != (3, 3):
+        return f"not a 3x3 matrix (shape {R.shape})"
+    err = float(np.abs(R @ R.T - np.eye(3)).max())
+    if not err <= tol:
+        return f"not orthonormal (max |R R^T - I| = {err:.3g})"
+    det = float(np.linalg.det(R))
+    if not det > 0:
+        return f"not a rotation (det = {det:.6g})"
+    return None
+
+
+def is_rotation(R, tol: float = ROTATION_TOL) -> bool:
+    """True when ``R`` is a rotation: orthonormal within ``tol`` (max |R R^T - I|) and det R > 0."""
+    return rotation_problem(R, tol) is None
+
+
+def mask_box(mask: np.ndarray, x0: int = 0, y0: int = 0) -> tuple[int, int, int, int]:
+    """BOP box ``(x_min, y_min, x_max - x_min, y_max - y_min)`` (ints, pixels) of the non-zero pixels of a 2-D
+    mask whose pixel (0, 0) is image pixel (x0, y0); :data:`EMPTY_BOX` for an empty mask. A single pixel has
+    width and height 0 (BOP's scene_gt_info convention)."""
+    rows, cols = np.any(mask, axis=1), np.any(mask, axis=0)
+    if not rows.any():
+        return EMPTY_BOX
+    ys, xs = np.flatnonzero(rows), np.flatnonzero(cols)
+    return (int(xs[0] + x0), int(ys[0] + y0), int(xs[-1] - xs[0]), int(ys[-1] - ys[0]))
 
 
 # --------------------------------------------------------------------------------------------------------------

@@ -39,6 +39,7 @@ from hccepose.bop import (
 )
 from hccepose.bop.coordinate_maps import CoordinateMaps, coordinate_maps_name, save_coordinate_maps
 from hccepose.config import InferenceSettings, to_dict
+from hccepose.core.geometry import EMPTY_BOX, mask_box
 from hccepose.core.io import atomic_write_json, atomic_write_text, check_plain_name, prepare_output_folder
 from hccepose.core.threads import ThreadGovernor, parse_threads
 from hccepose.detect.boxes import BoxDetection, DetectionFile, DetectionSource, GTBoxes
@@ -64,10 +65,10 @@ class PredictSummary:
 
 
 def _mask_bbox(mask: np.ndarray) -> list[float]:
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
-        return [0.0, 0.0, 0.0, 0.0]
-    return [float(xs.min()), float(ys.min()), float(xs.max() - xs.min()), float(ys.max() - ys.min())]
+    """segmentation.json's COCO "bbox" of a mask: floats, and [0, 0, 0, 0] for an empty mask (a COCO box has
+    no "no box" value; BOP's -1s would read as a box)."""
+    box = mask_box(mask)
+    return [0.0, 0.0, 0.0, 0.0] if box == EMPTY_BOX else [float(v) for v in box]
 
 
 #: the command name in the marker of a prediction folder (core.io.OWNED_MARKER)

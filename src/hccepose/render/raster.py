@@ -27,6 +27,7 @@ import numba
 import numpy as np
 
 from hccepose.core.camera import check_intrinsics
+from hccepose.core.geometry import rotation_problem
 
 #: default near distance (mm): triangles with a vertex closer to the camera plane are skipped
 NEAR_MM = 1.0
@@ -200,8 +201,9 @@ def check_pose(R, t, name: str = "pose") -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"{name}: R must have shape (3, 3) and t shape (3,), got {R.shape} and {t.shape}")
     if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
         raise ValueError(f"{name}: R or t contains NaN or inf")
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) <= 0:
-        raise ValueError(f"{name}: R is not a rotation matrix (R^T R != I or det <= 0)")
+    problem = rotation_problem(R)
+    if problem:
+        raise ValueError(f"{name}: R is not a rotation matrix ({problem})")
     return R, t
 
 

@@ -20,10 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from hccepose.bop import GTInfo
+from hccepose.core.geometry import mask_box
 from hccepose.mesh import Mesh
 from hccepose.render import VisibilityBuffer, rasterise
-
-EMPTY_BOX = (-1, -1, -1, -1)  # BOP's box of an empty mask
 
 
 @dataclass
@@ -76,16 +75,6 @@ def clip_window(w: Window, width: int, height: int) -> Window | None:
     return None if x1 <= x0 or y1 <= y0 else Window(x0, y0, x1 - x0, y1 - y0)
 
 
-def box_of(mask: np.ndarray, x0: int = 0, y0: int = 0) -> tuple[int, int, int, int]:
-    """BOP box [x_min, y_min, x_max - x_min, y_max - y_min] of a mask whose pixel (0, 0) is image pixel
-    (x0, y0); (-1, -1, -1, -1) for an empty mask."""
-    rows, cols = np.any(mask, axis=1), np.any(mask, axis=0)
-    if not rows.any():
-        return EMPTY_BOX
-    ys, xs = np.flatnonzero(rows), np.flatnonzero(cols)
-    return (int(xs[0] + x0), int(ys[0] + y0), int(xs[-1] - xs[0]), int(ys[-1] - ys[0]))
-
-
 def _paste(src: np.ndarray, win: Window, width: int, height: int, fill) -> np.ndarray:
     """The image-sized array holding ``src`` (window-sized) at ``win``, ``fill`` elsewhere."""
     out = np.full((height, width), fill, dtype=src.dtype)
@@ -117,7 +106,7 @@ def annotate_image(targets: Sequence[tuple[Mesh, np.ndarray, np.ndarray]],
                              f"(object too close to the camera)")
         buf = _front(mesh, K, R, t, win)
         full_counts.append(int(buf.mask.sum()))
-        boxes.append(box_of(buf.mask, win.x0, win.y0))
+        boxes.append(mask_box(buf.mask, win.x0, win.y0))
         mask = _paste(buf.mask, win, width, height, False)
         d = np.where(mask, _paste(buf.front_z, win, width, height, np.inf), np.inf)
         full_masks.append(mask)
@@ -143,7 +132,7 @@ def annotate_image(targets: Sequence[tuple[Mesh, np.ndarray, np.ndarray]],
     for k in range(n):
         visib = int(masks_visib[k].sum())
         infos.append(GTInfo(
-            bbox_obj=boxes[k], bbox_visib=box_of(masks_visib[k]), px_count_all=full_counts[k],
+            bbox_obj=boxes[k], bbox_visib=mask_box(masks_visib[k]), px_count_all=full_counts[k],
             px_count_valid=int((full_masks[k] & has_depth).sum()), px_count_visib=visib,
             visib_fract=visib / full_counts[k] if full_counts[k] else 0.0))
     return ImageAnnotation(np.where(has_depth, depth, 0.0), full_masks, masks_visib, infos)
