@@ -118,7 +118,7 @@ def test_scene_camera_gt_gt_info_round_trip(tmp_path: Path) -> None:
     K = np.array([[600.5, 0, 320.25], [0, 601.125, 240.75], [0, 0, 1]])
     cams = {
         0: CameraInfo(K, depth_scale=0.1),
-        7: CameraInfo(K * 1.5, depth_scale=1.0, R_w2c=_rot(1), t_w2c=[1.5, -2.25, 1000.0 / 3], width=1280,
+        7: CameraInfo(np.diag([1.5, 1.5, 1.0]) @ K, depth_scale=1.0, R_w2c=_rot(1), t_w2c=[1.5, -2.25, 1000.0 / 3], width=1280,
                       height=960),
     }
     gts = {0: [GTInstance(1, _rot(2), [10.1, -20.2, 800.3]), GTInstance(5, _rot(3), [0.0, 0.0, 1e3 / 7])],
@@ -141,6 +141,8 @@ def test_scene_camera_gt_gt_info_round_trip(tmp_path: Path) -> None:
         ({"0": {"depth_scale": 1.0}}, r"scene_camera.json: image 0: missing field 'cam_K'"),
         ({"0": {"cam_K": [1, 0, 0, 0, 1, 0, 0, 0]}}, r"image 0: field 'cam_K' must be a list of 9 numbers, got 8"),
         ({"x": {"cam_K": [1] * 9}}, r"key 'x' is not an integer id"),
+        ({"0": {"cam_K": [-5, 0, 3, 0, 5, 3, 0, 0, 1]}}, r"image 0: field 'cam_K' must be .* with fx, fy > 0"),
+        ({"0": {"cam_K": [5, 0, 3, 0, 5, 3, 0, 0, 2]}}, r"image 0: field 'cam_K' must be \[\[fx, s, cx\]"),
     ],
 )
 def test_scene_camera_errors(tmp_path: Path, content: dict, message: str) -> None:

@@ -23,6 +23,7 @@ from hccepose.bop._util import (
     write_json,
 )
 from hccepose.bop.errors import BopFormatError
+from hccepose.core.camera import check_intrinsics
 from hccepose.core.records import ArrayRecord, array_field
 
 
@@ -86,11 +87,14 @@ class GTInfo:
 
 
 def validate_camera(cam: CameraInfo, where: str) -> CameraInfo:
-    """Range checks of a camera: depth_scale > 0, fx, fy > 0, width/height >= 1 when given."""
+    """Range checks of a camera: depth_scale > 0, cam_K a pinhole K (:func:`hccepose.core.camera.check_intrinsics`:
+    finite, fx, fy > 0, [[fx, s, cx], [0, fy, cy], [0, 0, 1]]), width/height >= 1 when given."""
     if not cam.depth_scale > 0:
         raise BopFormatError(f"{where}: field 'depth_scale' must be > 0, got {cam.depth_scale}")
-    if not (cam.K[0, 0] > 0 and cam.K[1, 1] > 0):
-        raise BopFormatError(f"{where}: field 'cam_K' must have fx, fy > 0, got fx {cam.K[0, 0]}, fy {cam.K[1, 1]}")
+    try:
+        check_intrinsics(cam.K, name=f"{where}: field 'cam_K'")
+    except ValueError as exc:
+        raise BopFormatError(str(exc)) from None
     for name in ("width", "height"):
         value = getattr(cam, name)
         if value is not None and value < 1:

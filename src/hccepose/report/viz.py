@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from hccepose.core import codec
+from hccepose.core.camera import check_intrinsics
 from hccepose.core.geometry import project
 from hccepose.core.io import atomic_write
 from hccepose.mesh import Mesh
@@ -112,9 +113,7 @@ def draw_pose_overlay(
     underneath. The box is ``info``'s models_info box when given, else the mesh's extent. ``thickness``
     defaults to max(1, round(min(H, W) / 240)) pixels."""
     image = _rgb(image_rgb).copy()
-    K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3):
-        raise ValueError(f"K must be a 3x3 matrix, got shape {K.shape}")
+    K = check_intrinsics(K)
     height, width = image.shape[:2]
     if thickness is None:
         thickness = max(1, round(min(height, width) / 240))
