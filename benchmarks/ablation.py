@@ -30,7 +30,7 @@ NETWORKS_ALL = 5  # hcce-h3, hcce-h1, hcce-h0, hbce-h3, cce-h3 (hccepose.ablate.
 
 def _train_steps_per_s(dataset: str, threads: int, steps: int, skip: int, out: str, batch: int) -> float:
     """Steps/s of the cpu recipe over ``steps`` steps after ``skip`` (from metrics.jsonl's elapsed times)."""
-    from hccepose.config import TrainConfig, recipe
+    from hccepose.train.config import TrainConfig, recipe
     from hccepose.train.loop import train
 
     cfg = TrainConfig.from_dict({**recipe("cpu"), "dataset": dataset, "obj_id": 1, "iterations": skip + steps,
@@ -80,9 +80,9 @@ def paper_scale(args: argparse.Namespace) -> dict:
     from torch.utils.flop_counter import FlopCounterMode
 
     from hccepose.bop import BopDataset
-    from hccepose.config import TrainConfig
     from hccepose.model.loss import HierarchicalLoss
     from hccepose.model.network import build_network
+    from hccepose.train.config import TrainConfig
     from hccepose.train.setup import build_datasets, load_object, network_config
 
     torch.set_num_threads(args.threads)

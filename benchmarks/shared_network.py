@@ -70,7 +70,7 @@ def build_dataset(args: argparse.Namespace) -> dict:
 
 
 def train_config(args: argparse.Namespace, seed: int, steps: int, out: Path):
-    from hccepose.config import TrainConfig, recipe
+    from hccepose.train.config import TrainConfig, recipe
 
     return TrainConfig.from_dict({
         **recipe("cpu"), "dataset": str(args.data), "split": "train_pbr", "iterations": steps, "seed": seed,

@@ -1,4 +1,5 @@
-"""hccepose.config: sections, one validator, flat (older) files and checkpoints, recipes, generated flags."""
+"""hccepose.config's mechanism on the training settings (hccepose.train.config): sections, one validator, flat
+(older) files and checkpoints, recipes, generated flags."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ import pytest
 
 from hccepose import config
 from hccepose.cli.flags import flag_name
-from hccepose.config import ConfigError, InferenceSettings, TrainConfig, leaves
+from hccepose.config import ConfigError, leaves
+from hccepose.train.config import RECIPES, DetectorTrainConfig, TrainConfig, compose, recipe
 
 
 def test_every_leaf_setting_has_a_flag_on_the_train_command():
@@ -52,9 +54,9 @@ def test_an_older_flat_config_with_warmup_steps_keeps_its_warm_up_share():
     ({"augment_p": 1.5}, "augment_p: must be <= 1"),
     ({"lr": 0.0}, "lr: must be > 0"),
     ({"weighting": "h2"}, "weighting: must be one of"),
-    ({"device": "tpu"}, "device must be auto, cpu"),
-    ({"threads": "0"}, "threads must be"),
-    ({"dzi_scale": [1.3, 0.7]}, "dzi_scale"),
+    ({"device": "tpu"}, "run.device: must be auto, cpu"),
+    ({"threads": "0"}, "run.threads: must be"),
+    ({"dzi_scale": [1.3, 0.7]}, "data.dzi_scale: must be"),
     ({"bacth_size": 3}, "unknown setting 'bacth_size'"),
     ({"lr": "fast"}, "expected a number"),
 ])
@@ -63,11 +65,51 @@ def test_one_validator_names_the_setting(changes, words):
         TrainConfig.from_dict(changes)
 
 
+def test_cross_field_rules_name_their_field():
+    with pytest.raises(ConfigError) as info:
+        TrainConfig.from_dict({"threads": "many"}, source="c.yaml")
+    assert (info.value.field, info.value.source) == ("run.threads", "c.yaml")
+
+
 def test_replace_changes_leaves_by_name_and_validates():
     cfg = TrainConfig().replace(lr=1e-3, out="x")
     assert (cfg.optim.lr, cfg.run.out) == (1e-3, "x")
     with pytest.raises(ConfigError):
         cfg.replace(batch_size=-1)
+
+
+def test_the_records_are_frozen():
+    cfg = TrainConfig()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.optim.lr = 1.0  # type: ignore[misc]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        DetectorTrainConfig(dataset="d", out="o").lr = 1.0  # type: ignore[misc]
+
+
+def test_an_unknown_recipe_names_the_recipe_field():
+    with pytest.raises(ConfigError) as info:
+        recipe("gpu-fast")
+    assert info.value.field == "recipe" and "paper" in info.value.message
+    assert set(RECIPES) == {"paper", "cpu"}
+
+
+def test_compose_layers_recipe_file_and_changes(tmp_path):
+    (tmp_path / "c.json").write_text('{"lr": 0.5, "obj_id": 7}')
+    cfg = compose("cpu", tmp_path / "c.json", {"obj_id": 2})
+    assert (cfg.network.preset, cfg.optim.lr, cfg.data.obj_id) == ("lite", 0.5, 2)
+    assert compose() == TrainConfig()
+    with pytest.raises(ConfigError, match="c.json: .*bacth"):
+        (tmp_path / "c.json").write_text('{"bacth": 1}')
+        compose(None, tmp_path / "c.json")
+
+
+def test_importing_the_training_settings_does_not_import_torch():
+    import subprocess
+    import sys
+
+    code = ("import sys, hccepose.train.config, hccepose.cli.train, hccepose.cli.detector; "
+            "assert 'torch' not in sys.modules, 'torch imported'")
+    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def test_cpu_recipe_is_the_demos_training_and_flags_override_it(tmp_path):
@@ -89,17 +131,8 @@ def test_config_files_round_trip_sectioned(tmp_path):
     cfg = TrainConfig.from_dict({"dataset": "/x", "val_scenes": [2, 3], "minutes": 1.5, "threads": "2"})
     for name in ("c.yaml", "c.toml", "c.json"):
         path = config.save_config(cfg, tmp_path / name)
-        assert config.load_config(path) == cfg
+        assert config.load_config(path, TrainConfig) == cfg
     assert "[optim]" in (tmp_path / "c.toml").read_text()
-
-
-def test_inference_settings_are_validated():
-    assert InferenceSettings().strategy == "bfu"
-    with pytest.raises(ConfigError, match="strategy"):
-        InferenceSettings(strategy="x")
-    with pytest.raises(ConfigError, match="mask_threshold"):
-        InferenceSettings(mask_threshold=1.0)
-    assert {f.name for f in dataclasses.fields(InferenceSettings)} >= {"iterations", "threshold_px", "refine_error"}
 
 
 def test_every_synth_setting_has_a_flag():
@@ -123,9 +156,9 @@ def test_synth_config_ranges_come_from_its_fields():
     from hccepose.synth.generate import SynthConfig
 
     with pytest.raises(ValueError, match="jpg_quality: must be <= 100"):
-        SynthConfig(out="x", objects=("drill",), jpg_quality=101).check()
+        SynthConfig(out="x", objects=("drill",), jpg_quality=101)
     with pytest.raises(ValueError, match="width: must be <= 8192"):
-        SynthConfig(out="x", objects=("drill",), width=9000).check()
+        SynthConfig(out="x", objects=("drill",), width=9000)
 
 
 def test_a_generated_synth_flag_reaches_the_files(tmp_path):
@@ -140,13 +173,19 @@ def test_a_generated_synth_flag_reaches_the_files(tmp_path):
     assert {entry["depth_scale"] for entry in camera.values()} == {1.0}
 
 
-def test_config_choices_are_their_owners_names():
-    """config sits below the modules that own these names, so it restates them; they must stay the same."""
+def test_training_choices_are_their_owners_names():
+    """The settings import their choices from torch-free modules of the owners; those are the owners' names."""
     from hccepose.core import codec
-    from hccepose.model import loss, network
-    from hccepose.pnp import REFINE_ERRORS, STRATEGIES
+    from hccepose.detect import network as detector_network
+    from hccepose.detect.names import PRESET_NAMES as DETECTOR_PRESETS
+    from hccepose.model import loss, names, network, shared
+    from hccepose.train.config import DataSettings, LossSettings, NetworkSettings, OptimSettings
+    from hccepose.train.schedule import LR_SCHEDULES
 
-    assert set(config.PRESETS) == set(network.PRESETS)
-    assert tuple(config.SCHEMES) == tuple(codec.SCHEMES)
-    assert tuple(config.WEIGHTINGS) == tuple(loss.WEIGHTINGS) and tuple(config.CODE_MASKS) == tuple(loss.CODE_MASKS)
-    assert tuple(config.STRATEGIES) == tuple(STRATEGIES) and tuple(config.REFINE_ERRORS) == tuple(REFINE_ERRORS)
+    assert tuple(names.PRESET_NAMES) == tuple(network.PRESETS)
+    assert tuple(DETECTOR_PRESETS) == tuple(detector_network.PRESETS)
+    assert (shared.CONDITIONINGS, shared.DEFAULT_CONDITIONING) == (names.CONDITIONINGS, names.DEFAULT_CONDITIONING)
+    choices = {f.name: f.metadata["choices"] for cls in (DataSettings, NetworkSettings, LossSettings, OptimSettings)
+               for f in dataclasses.fields(cls) if f.metadata.get("choices")}
+    assert choices == {"preset": names.PRESET_NAMES, "scheme": codec.SCHEMES, "weighting": loss.WEIGHTINGS,
+                       "code_mask": loss.CODE_MASKS, "lr_schedule": LR_SCHEDULES}

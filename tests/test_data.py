@@ -15,12 +15,13 @@ from torch.utils.data import DataLoader
 
 from hccepose.bop import BopDataset, read_rgb
 from hccepose.bop.models_dir import load_models_dir
-from hccepose.config import ConfigError, TrainConfig, load_config, save_config
+from hccepose.config import ConfigError, load_config, save_config
 from hccepose.core import codec
 from hccepose.core.geometry import square_crop
 from hccepose.data import CropDataset, CropSettings, StepSampler, collect_instances, dzi_crop, warp_image
 from hccepose.data.augment import augment, blur_settings, build_augmentation, seed_ops
 from hccepose.model import IMAGENET_MEAN, IMAGENET_STD
+from hccepose.train.config import TrainConfig
 
 SETTINGS = CropSettings(input_size=64, output_size=32)
 
@@ -227,13 +228,13 @@ def test_train_config_files_round_trip(tmp_path):
                                  "dzi_scale": (0.8, 1.2), "minutes": 2.5})
     for name in ("c.yaml", "c.toml", "c.json"):
         path = save_config(cfg, tmp_path / name)
-        assert load_config(path) == cfg
+        assert load_config(path, TrainConfig) == cfg
     (tmp_path / "bad.yaml").write_text("obj_id: 1\nbatch_sise: 4\n")
     with pytest.raises(ConfigError, match="batch_sise"):
-        load_config(tmp_path / "bad.yaml")
+        load_config(tmp_path / "bad.yaml", TrainConfig)
     (tmp_path / "bad2.toml").write_text('lr = "fast"\n')
     with pytest.raises(ConfigError, match="lr"):
-        load_config(tmp_path / "bad2.toml")
+        load_config(tmp_path / "bad2.toml", TrainConfig)
     with pytest.raises(ConfigError, match="batch_size"):
         TrainConfig.from_dict({"batch_size": 0})
 
@@ -257,7 +258,7 @@ def test_augmentation_ops_fire_independently():
 
 def test_crop_settings_defaults_are_the_train_configs():
     """CropSettings owns plain defaults (data does not import the config); they are TrainConfig's."""
-    from hccepose.config import TrainConfig
+    from hccepose.train.config import TrainConfig
 
     data, cfg = CropSettings(), TrainConfig()
     for name in ("crop_scale", "dzi", "dzi_shift", "dzi_scale", "augment", "augment_p", "cache_images"):

@@ -183,7 +183,7 @@ def test_train_predict_eval_resume(tiny, tmp_path, capsys):
     assert _train(tiny, run, 2) == 0
     assert load_detector_checkpoint(run)["step"] == 2
     assert _train(tiny, run, 3) == 2  # an existing run without --resume
-    assert "--resume" in capsys.readouterr().err
+    assert "--resume: " in capsys.readouterr().err
     assert _train(tiny, run, 3, "--resume") == 0
     ckpt = load_detector_checkpoint(run)
     assert ckpt["step"] == 3 and ckpt["config"].obj_ids == (1,) and ckpt["config"].preset == "cpu"

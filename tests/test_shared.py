@@ -14,7 +14,6 @@ import torch
 from tiny import coloured_box
 
 from hccepose.bop.models_dir import write_models_dir
-from hccepose.config import TrainConfig
 from hccepose.model import HierarchicalLoss
 from hccepose.model.checkpoint import (
     Checkpoint,
@@ -26,6 +25,7 @@ from hccepose.model.checkpoint import (
 )
 from hccepose.model.network import PRESETS, CodeNetwork
 from hccepose.model.shared import CONDITIONINGS, ObjectView, SharedCodeNetwork, SharedLoss
+from hccepose.train.config import TrainConfig
 
 CFG = dataclasses.replace(PRESETS["lite"], input_size=32, output_size=16, levels=2, widths=(8, 8, 8, 8),
                           aspp_channels=8, decoder_channels=8)
@@ -234,7 +234,7 @@ def test_cli_train_shared_then_predict_the_run(root, tmp_path):
     from hccepose.cli.train import DEFAULT_CONDITIONING as CLI_DEFAULT
     from hccepose.model.shared import DEFAULT_CONDITIONING
 
-    assert (CLI_CONDITIONINGS, CLI_DEFAULT) == (CONDITIONINGS, DEFAULT_CONDITIONING)
+    assert (CLI_CONDITIONINGS, CLI_DEFAULT) == (CONDITIONINGS, DEFAULT_CONDITIONING)  # imported from model.names
     out = tmp_path / "run"
     args = ["train", "--dataset", str(root), "--obj-ids", "all", "--shared", "--preset", "lite", "--input-size",
             "32", "--levels", "2", "--batch-size", "2", "--iterations", "2", "--workers", "0", "--no-progress",

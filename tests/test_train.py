@@ -15,9 +15,9 @@ from stand_in import FixedLogits
 from tiny import TINY_OBJ_ID, tiny_dataset
 
 from hccepose.bop import BopDataset
-from hccepose.config import TrainConfig
 from hccepose.model import build_network, load_checkpoint, load_network
 from hccepose.train import build_datasets, evaluate_crops, load_object, network_config, train
+from hccepose.train.config import TrainConfig
 
 
 @pytest.fixture(scope="module")
@@ -228,7 +228,7 @@ def test_cli_lite_preset_with_the_cpu_schedule(root, tmp_path):
                  "--iterations", "3", "--batch-size", "2", "--workers", "0", "--lr-schedule", "cosine",
                  "--warmup", "0.5", "--cache-images", "--no-channels-last", "--out", str(out),
                  "--no-progress", "--threads", "1"]) == 0
-    cfg = load_config(out / "config.yaml")
+    cfg = load_config(out / "config.yaml", TrainConfig)
     assert (cfg.network.preset, cfg.optim.lr_schedule, cfg.optim.warmup, cfg.data.cache_images) == \
         ("lite", "cosine", 0.5, True)
     assert cfg.network.channels_last is False and cfg.run.threads == "1"

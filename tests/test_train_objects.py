@@ -10,8 +10,8 @@ import pytest
 from tiny import coloured_box
 
 from hccepose.bop.models_dir import write_models_dir
-from hccepose.config import TrainConfig
 from hccepose.model.checkpoint import load_checkpoint
+from hccepose.train.config import TrainConfig
 from hccepose.train.objects import object_dir, parse_obj_ids, train_objects
 
 
@@ -42,7 +42,7 @@ def _cfg(root, **changes) -> TrainConfig:
 def test_parse_obj_ids():
     assert parse_obj_ids("all", [3, 1, 2]) == [1, 2, 3]
     assert parse_obj_ids("2, 1,2", [1, 2, 3]) == [1, 2]
-    with pytest.raises(ValueError, match=r"--obj-ids: object\(s\) \[7\]"):
+    with pytest.raises(ValueError, match=r"obj_ids: object\(s\) \[7\]"):
         parse_obj_ids("1,7", [1, 2])
     with pytest.raises(ValueError, match="comma-separated"):
         parse_obj_ids("one", [1])
@@ -56,7 +56,7 @@ def test_every_object_trained_then_resumed_per_object(root, tmp_path):
         ckpt = load_checkpoint(object_dir(out, obj_id) / "last.pt")
         assert (ckpt.obj_id, ckpt.step) == (obj_id, 3)
     assert json.loads((out / "summary.json").read_text())["objects"][1]["obj_id"] == 2
-    with pytest.raises(ValueError, match="--resume"):  # never silently over an earlier run
+    with pytest.raises(ValueError, match="out: .*resume to continue"):  # never silently over an earlier run
         train_objects(_cfg(root), [1, 2], out)
     # object 2 interrupted: its result gone, its checkpoint at step 3 of now 5; object 1 finished: skipped
     (object_dir(out, 2) / "result.json").unlink()

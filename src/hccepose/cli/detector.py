@@ -16,7 +16,9 @@ import logging
 import os
 import time
 
-from hccepose.cli._args import check_device, fraction, non_negative_int, positive_float, positive_int
+from hccepose.cli import flags
+from hccepose.cli._args import check_device, fraction, positive_int
+from hccepose.train.config import DetectorTrainConfig
 
 log = logging.getLogger(__name__)
 
@@ -24,33 +26,10 @@ log = logging.getLogger(__name__)
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
     t = sub.add_parser("train", help="train a detector for the objects of a dataset")
-    t.add_argument("--dataset", required=True, help="BOP dataset root")
-    t.add_argument("--out", required=True, help="run folder (detector.pt, metrics.jsonl, tb/)")
-    t.add_argument("--split", default="train_pbr", help="training split [train_pbr]")
-    t.add_argument("--obj-ids", dest="obj_ids", type=int, nargs="+", help="objects (classes) [all of the dataset]")
-    t.add_argument("--preset", choices=("cpu", "gpu"), default="cpu",
-                   help="cpu: half resolution, learns within minutes; gpu: full resolution, ResNet34 [cpu]")
-    t.add_argument("--iterations", type=positive_int,
-                   help="training steps [cpu preset 1000 (under 6 min on 2 idle cores), gpu 10000]")
-    t.add_argument("--minutes", type=positive_float, help="time budget: stop (and checkpoint) after M minutes")
-    t.add_argument("--batch-size", dest="batch_size", type=positive_int, default=16, help="per process [16]")
-    t.add_argument("--lr", type=positive_float, default=2e-3, help="Adam learning rate (cosine decay) [2e-3]")
-    t.add_argument("--min-visib", dest="min_visib", type=fraction, default=0.1,
+    t.add_argument("--min-visib", dest="min_visib_fract", type=fraction,
                    help="instances visible less than this are not targets [0.1, as BOP]")
-    t.add_argument("--pretrained-backbone", dest="pretrained_backbone", metavar="FILE",
-                   help="local torchvision ResNet state_dict for the trunk (nothing downloads)")
-    t.add_argument("--cache-images", dest="cache_images", action=argparse.BooleanOptionalAction, default=True,
-                   help="keep the decoded, resized images in memory [on]")
-    t.add_argument("--amp", action=argparse.BooleanOptionalAction, default=True,
-                   help="mixed precision (float16 on CUDA, bfloat16 on CPUs with AMX / AVX512-BF16) [on]")
-    t.add_argument("--checkpoint-interval", dest="checkpoint_interval", type=positive_int, default=200)
-    t.add_argument("--workers", type=non_negative_int, default=0, help="data-loading processes [0]")
-    t.add_argument("--threads", type=positive_int, help="CPU threads (default: the governor chooses)")
-    t.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
-    t.add_argument("--seed", type=int, default=0)
+    flags.add_arguments(t, DetectorTrainConfig, skip=("min_visib_fract",))
     t.add_argument("--resume", action="store_true", help="continue from RUN/detector.pt")
-    t.add_argument("--no-progress", dest="no_progress", action="store_true")
-    t.add_argument("--no-tensorboard", dest="no_tensorboard", action="store_true")
 
     p = sub.add_parser("predict", help="detect on every image of a split; BOP 2023 detection JSON")
     p.add_argument("--dataset", required=True)
@@ -86,16 +65,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from hccepose.train.detector import DetectorTrainConfig, train_detector
+    from hccepose.train.detector import train_detector
 
-    check_device(args.device)
-    cfg = DetectorTrainConfig(
-        dataset=args.dataset, out=args.out, split=args.split, obj_ids=tuple(args.obj_ids) if args.obj_ids else None,
-        preset=args.preset, iterations=args.iterations, minutes=args.minutes, batch_size=args.batch_size,
-        lr=args.lr, min_visib_fract=args.min_visib, cache_images=args.cache_images, amp=args.amp,
-        device=args.device, workers=args.workers, threads=args.threads, seed=args.seed,
-        checkpoint_interval=args.checkpoint_interval, pretrained_backbone=args.pretrained_backbone,
-        tensorboard=not args.no_tensorboard, progress=not args.no_progress)
+    cfg = DetectorTrainConfig.from_dict(flags.values_from_args(args, DetectorTrainConfig), source="command line")
+    check_device(cfg.device)
     r = train_detector(cfg, resume=args.resume)
     if int(os.environ.get("RANK", "0")) != 0:  # under torchrun, one summary (rank 0's)
         return 0

@@ -19,7 +19,8 @@ def flag_name(path: str) -> str:
 
 def add_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = ()) -> list[str]:
     """Add a flag for every leaf setting of ``cls`` (except ``skip`` and ``flag=False`` ones), grouped by section,
-    each defaulting to None so that only the flags given override a config file. Returns the leaf paths."""
+    each defaulting to None so that only the flags given override a config file (a field without a default is a
+    required flag). Returns the leaf paths."""
     added = []
     groups: dict[str, argparse._ArgumentGroup] = {}
     for path, f, hint in leaves(cls):
@@ -29,8 +30,12 @@ def add_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, .
             continue
         section = path.split(".")[0] if "." in path else ""
         group = groups.setdefault(section, parser.add_argument_group(f"{section} settings") if section else parser)
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        kwargs: dict[str, Any] = {"dest": leaf, "default": None, "help": f"{meta.get('help', '')} [{default}]"}
+        required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        default = None if required else f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        kwargs: dict[str, Any] = {"dest": leaf, "default": None,
+                                  "help": meta.get("help", "") if required else f"{meta.get('help', '')} [{default}]"}
+        if required:  # a field without a default: its flag must be given
+            kwargs["required"] = True
         base = _base_type(hint)
         origin = typing.get_origin(base)
         if base is bool:

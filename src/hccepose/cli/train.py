@@ -3,38 +3,33 @@ one per object into ``--out RUNS/obj_XXXXXX`` (:mod:`hccepose.train.objects`: se
 one process per GPU when several are visible, resumable per object, ``RUNS/summary.json``), or with
 ``--obj-ids ... --shared`` one network for all of them into ``--out RUN`` (:mod:`hccepose.train.shared`).
 
-Settings come from the defaults of :class:`hccepose.config.TrainConfig`, then ``--recipe NAME`` (``cpu``: the
+Settings come from the defaults of :class:`hccepose.train.config.TrainConfig`, then ``--recipe NAME`` (``cpu``: the
 demo's laptop settings), then ``--config FILE`` (YAML/TOML/JSON, sectioned or flat), then the command-line
-flags (a flag given wins). Every setting has a flag, generated from the config's fields. Under ``torchrun``
-every process runs this same command (DDP)."""
+flags (a flag given wins; :func:`hccepose.train.config.compose`). Every setting has a flag, generated from the
+config's fields. Under ``torchrun`` every process runs this same command (DDP)."""
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import logging
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from hccepose import config
 from hccepose.bop.models_info import load_models_info
 from hccepose.cli import flags
 from hccepose.cli._args import check_device
-from hccepose.config import ConfigError, TrainConfig, read_mapping
+from hccepose.config import ConfigError
 from hccepose.core.io import check_plain_name
+from hccepose.model.names import CONDITIONINGS, DEFAULT_CONDITIONING
+from hccepose.train.config import RECIPES, TrainConfig, compose
 
 if TYPE_CHECKING:
     from hccepose.train.loop import TrainResult
 
-#: hccepose.model.shared.CONDITIONINGS and its default, restated so that the CLI loads without torch (a test pins them)
-CONDITIONINGS = ("heads", "film")
-DEFAULT_CONDITIONING = "film"
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--recipe", choices=sorted(config.RECIPES),
+    parser.add_argument("--recipe", choices=sorted(RECIPES),
                         help="a named set of settings under --config and the flags: cpu (the demo's laptop "
                              "settings: lite network, 4,800 steps) or paper (the defaults)")
     parser.add_argument("--config", help="YAML/TOML/JSON file of TrainConfig settings (flags override it)")
@@ -52,12 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """TrainConfig from defaults <- --recipe <- --config file <- flags (ConfigError naming what is wrong)."""
-    data = config.recipe(args.recipe) if getattr(args, "recipe", None) else {}
-    if getattr(args, "config", None):
-        data = config.merge(config.nest(TrainConfig, data, "--recipe"),
-                            config.nest(TrainConfig, read_mapping(args.config), args.config))
-    data = config.merge(config.nest(TrainConfig, data, "settings"), flags.values_from_args(args, TrainConfig))
-    cfg = TrainConfig.from_dict(data, source=args.config or "command line")
+    cfg = compose(getattr(args, "recipe", None), getattr(args, "config", None),
+                  flags.values_from_args(args, TrainConfig), source="command line")
     if not cfg.data.dataset:
         raise ConfigError("no dataset: give --dataset DIR (or 'dataset' in the config file)")
     return cfg
@@ -93,7 +84,7 @@ def run_objects(args: argparse.Namespace, cfg: TrainConfig) -> int:
     if not info_path.is_file():
         raise FileNotFoundError(f"--obj-ids: {info_path} not found (it lists the dataset's objects)")
     obj_ids = parse_obj_ids(args.obj_ids, list(load_models_info(info_path)))
-    check_args(dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, obj_id=obj_ids[0])))
+    check_args(cfg.replace(obj_id=obj_ids[0]))
     summary = train_objects(cfg, obj_ids, cfg.run.out, resume=bool(args.resume))
     print(json.dumps({k: summary[k] for k in ("obj_ids", "devices", "counts", "finished", "seconds")}
                      | {"summary": str(Path(cfg.run.out) / "summary.json")}))
@@ -111,7 +102,7 @@ def run_shared(args: argparse.Namespace, cfg: TrainConfig) -> int:
     if not info_path.is_file():
         raise FileNotFoundError(f"--obj-ids: {info_path} not found (it lists the dataset's objects)")
     obj_ids = parse_obj_ids(args.obj_ids, list(load_models_info(info_path)))
-    check_args(dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, obj_id=obj_ids[0])))
+    check_args(cfg.replace(obj_id=obj_ids[0]))
     return _report(train_shared(cfg, obj_ids, args.shared, resume=bool(args.resume)),
                    {"obj_ids": obj_ids, "shared": args.shared})
 
@@ -133,10 +124,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _report(result: TrainResult, extra: dict | None = None) -> int:
     """Print a run's one-line JSON summary (rank 0); 0 when it completed or reached its time budget."""
-    summary = {"run_dir": str(result.run_dir), "status": result.status, "steps": result.steps,
-               "final_loss": result.final_loss, "best_score": result.best_score,
-               "last": str(result.last_checkpoint), "best": str(result.best_checkpoint) if result.best_checkpoint
-               else None, "seconds": round(result.seconds, 1), "skipped_steps": result.skipped_steps, **(extra or {})}
+    summary = {**result.summary(), **(extra or {})}
     if int(os.environ.get("RANK", "0")) == 0:
         print(json.dumps(summary))
     return 0 if result.status in ("completed", "time_budget") else 1

@@ -1,14 +1,10 @@
-"""Typed, serialisable settings: nested dataclasses with one validator, one (de)serialiser and CLI flags
-generated from the fields.
+"""The mechanism of the settings records: fields with help text and limits (:func:`setting`), one validator
+(:func:`validate`), one (de)serialiser that also reads the flat format of older files and checkpoints
+(:func:`from_dict`, :func:`to_dict`, :func:`nest`, :func:`merge`), and config files (YAML, TOML or JSON).
 
-:class:`TrainConfig` holds every setting of one training run in sections (``data``, ``network``, ``loss``,
-``optim``, ``validation``, ``run``); :class:`InferenceSettings` those of the Estimator. Each leaf field carries
-its constraints and help text in its metadata (:func:`setting`); :func:`validate` checks them all, and
-``hccepose.cli.flags`` turns every leaf into a command-line flag, so a setting cannot exist without its
-flag. Leaf names are unique across a config's sections, so a flat mapping
-(the format of configs and checkpoints written before the sections existed) still loads: each key goes to the
-section that has it. An unknown key or a value of the wrong type raises :class:`ConfigError` naming the source
-and the key. This module does not import torch.
+The records themselves live beside the code that reads them (:mod:`hccepose.train.config`'s TrainConfig, say);
+``hccepose.cli.flags`` turns every leaf of a record into a command-line flag. An unknown key or a value of the
+wrong type raises :class:`ConfigError` naming the source and the key. This package does not import torch.
 """
 
 from hccepose.config.files import dump_config, load_config, read_mapping, save_config
@@ -23,31 +19,9 @@ from hccepose.config.schema import (
     to_dict,
     validate,
 )
-from hccepose.config.settings import (
-    CODE_MASKS,
-    LR_SCHEDULES,
-    PRESETS,
-    RECIPES,
-    REFINE_ERRORS,
-    SCHEMES,
-    STRATEGIES,
-    WEIGHTINGS,
-    DataSettings,
-    InferenceSettings,
-    LossSettings,
-    NetworkSettings,
-    OptimSettings,
-    RunSettings,
-    TrainConfig,
-    ValidationSettings,
-    recipe,
-)
+from hccepose.config.settings import REFINE_ERRORS, STRATEGIES, InferenceSettings
 
 __all__ = [
-    "CODE_MASKS", "LR_SCHEDULES", "PRESETS", "RECIPES", "REFINE_ERRORS", "SCHEMES", "STRATEGIES", "WEIGHTINGS",
-    "ConfigError", "DataSettings", "InferenceSettings", "LossSettings", "NetworkSettings", "OptimSettings",
-    "RunSettings", "TrainConfig", "ValidationSettings", "check_fields", "dump_config",
-    "from_dict", "leaves", "load_config", "merge", "nest", "read_mapping", "recipe", "save_config", "setting",
-    "to_dict",
-    "validate",
+    "REFINE_ERRORS", "STRATEGIES", "ConfigError", "InferenceSettings", "check_fields", "dump_config", "from_dict",
+    "leaves", "load_config", "merge", "nest", "read_mapping", "save_config", "setting", "to_dict", "validate",
 ]

@@ -9,7 +9,6 @@ from typing import Any
 import yaml
 
 from hccepose.config.schema import ConfigError, from_dict, to_dict
-from hccepose.config.settings import TrainConfig
 
 try:  # Python >= 3.11
     import tomllib
@@ -73,8 +72,8 @@ def read_mapping(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def load_config(path: str | Path, cls: type = TrainConfig) -> Any:
-    """Load a config from YAML, TOML or JSON (chosen by the suffix)."""
+def load_config(path: str | Path, cls: type) -> Any:
+    """Load a config of settings class ``cls`` from YAML, TOML or JSON (chosen by the suffix)."""
     return from_dict(cls, read_mapping(path), source=str(path))
 
 

@@ -72,10 +72,9 @@ def check_fields(cfg: Any, prefix: str = "") -> None:
 
 
 def validate(cfg: Any, prefix: str = "") -> None:
-    """:func:`check_fields`, then the class's own cross-field rules (its ``check()``, when it has one)."""
+    """Check every leaf of ``cfg`` against its field's metadata (:func:`check_fields`); a record calls this first
+    in its ``__post_init__``, then applies its own rules between fields."""
     check_fields(cfg, prefix)
-    if hasattr(cfg, "check"):
-        cfg.check()
 
 
 # ------------------------------------------------------------------------------------------ (de)serialise

@@ -30,9 +30,8 @@ import torch
 from torch import nn
 
 from hccepose.core import codec
+from hccepose.model.names import CODE_MASKS, WEIGHTINGS
 
-WEIGHTINGS = ("h0", "h1", "h3")
-CODE_MASKS = ("predicted", "gt")
 SURFACES = ("front", "back")
 COMPONENTS = ("x", "y", "z")
 

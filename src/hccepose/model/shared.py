@@ -24,15 +24,12 @@ import torch
 from torch import nn
 
 from hccepose.model.loss import HierarchicalLoss
+from hccepose.model.names import CONDITIONINGS, DEFAULT_CONDITIONING
 from hccepose.model.network import CodeNetwork, NetworkConfig, load_pretrained
 
 __all__ = ["CONDITIONINGS", "DEFAULT_CONDITIONING", "ObjectView", "SharedCodeNetwork", "SharedLoss",
            "build_shared_network"]
 
-CONDITIONINGS = ("heads", "film")
-#: chosen on the validation split of benchmarks/shared_network.py's four-object dataset (README): after 150 shared
-#: steps FiLM reached mean AR 0.033 / ADD(-S) 0.026 there, per-object heads 0.010 / 0.008
-DEFAULT_CONDITIONING = "film"
 #: the statistics SharedLoss averages over the objects of a batch (weighted by their share of the crops)
 WINDOW_STATS = ("loss", "mask_loss", "code_loss", "front_loss", "back_loss", "bit_error")
 

@@ -1,43 +1,59 @@
-"""Training one network for one object.
+"""Training one network for one object (and the detector).
 
+:mod:`.config` (:class:`TrainConfig` in sections, the named recipes, :class:`DetectorTrainConfig`; no torch),
 :mod:`.loop` (``train``, the step loop), :mod:`.run` (the per-process state and its set-up / resume),
 :mod:`.setup` (network config, object, crop datasets from a TrainConfig), :mod:`.validation` (crop metrics,
 decode levels), :mod:`.schedule` (learning rate, progress), :mod:`.precision` (AMP, Adam),
 :mod:`.distributed` (torchrun / DDP), :mod:`.logs` (metrics.jsonl, TensorBoard, progress bar). Checkpoints are
-:mod:`hccepose.model.checkpoint`'s.
+:mod:`hccepose.model.checkpoint`'s. Names are imported from their submodule on first use, so that
+``import hccepose.train.config`` does not import torch.
 """
 
-from hccepose.train.distributed import DistContext, init_distributed, resolve_device
-from hccepose.train.loop import TrainResult, save_run_checkpoint, train, train_step
-from hccepose.train.precision import adam_optimizer, amp_enabled, autocast_context, cpu_has_fast_bf16
-from hccepose.train.run import Run, resume_from, setup_run
-from hccepose.train.schedule import lr_factor, progress, projected_total
-from hccepose.train.setup import build_datasets, crop_settings, load_object, network_config
-from hccepose.train.validation import THRESHOLDS_PERCENT, evaluate_crops, select_decode_levels
+from __future__ import annotations
 
-__all__ = [
-    "THRESHOLDS_PERCENT",
-    "DistContext",
-    "Run",
-    "TrainResult",
-    "adam_optimizer",
-    "amp_enabled",
-    "autocast_context",
-    "build_datasets",
-    "cpu_has_fast_bf16",
-    "crop_settings",
-    "evaluate_crops",
-    "init_distributed",
-    "load_object",
-    "lr_factor",
-    "network_config",
-    "progress",
-    "projected_total",
-    "resolve_device",
-    "resume_from",
-    "save_run_checkpoint",
-    "select_decode_levels",
-    "setup_run",
-    "train",
-    "train_step",
-]
+from hccepose.core.lazy import lazy_exports
+
+#: public name -> the submodule defining it, imported on first use
+_EXPORTS = {
+    "RECIPES": "config",
+    "DataSettings": "config",
+    "DetectorTrainConfig": "config",
+    "LossSettings": "config",
+    "NetworkSettings": "config",
+    "OptimSettings": "config",
+    "RunSettings": "config",
+    "TrainConfig": "config",
+    "ValidationSettings": "config",
+    "compose": "config",
+    "recipe": "config",
+    "DistContext": "distributed",
+    "init_distributed": "distributed",
+    "resolve_device": "distributed",
+    "TrainResult": "loop",
+    "save_run_checkpoint": "loop",
+    "train": "loop",
+    "train_step": "loop",
+    "adam_optimizer": "precision",
+    "amp_enabled": "precision",
+    "autocast_context": "precision",
+    "cpu_has_fast_bf16": "precision",
+    "Run": "run",
+    "resume_from": "run",
+    "setup_run": "run",
+    "LR_SCHEDULES": "schedule",
+    "lr_factor": "schedule",
+    "progress": "schedule",
+    "projected_total": "schedule",
+    "build_datasets": "setup",
+    "crop_settings": "setup",
+    "load_object": "setup",
+    "network_config": "setup",
+    "THRESHOLDS_PERCENT": "validation",
+    "evaluate_crops": "validation",
+    "select_decode_levels": "validation",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

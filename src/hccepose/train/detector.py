@@ -11,6 +11,7 @@
 - The same machinery as pose training, by import: torchrun DDP (:mod:`.distributed`), AMP and fused Adam
   (:mod:`.precision`), the warm-up + cosine learning rate and the time budget (:mod:`.schedule`),
   metrics.jsonl + TensorBoard and the progress bar with ETA (:mod:`.logs`).
+- Settings: :class:`hccepose.train.config.DetectorTrainConfig`.
 - Checkpoint: ``RUN/detector.pt``, written atomically every ``checkpoint_interval`` steps and at the end (a
   dict: format, config (the network's, with obj_ids and preset), train settings, model, optimizer, step,
   status, dataset); ``resume`` continues from it.
@@ -18,14 +19,11 @@
 
 from __future__ import annotations
 
-import dataclasses
 import logging
-import math
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import albumentations as A
 import cv2
@@ -35,13 +33,14 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from hccepose.bop import BopDataset
-from hccepose.core.errors import RunError
+from hccepose.core.errors import ConfigError, RunError
 from hccepose.core.images import normalise_images
 from hccepose.core.threads import ThreadGovernor
 from hccepose.data.augment import seed_ops
 from hccepose.detect.checkpoint import CHECKPOINT_NAME, load_detector_checkpoint, save_detector_checkpoint
 from hccepose.detect.network import DetectorConfig, build_detector, load_pretrained_backbone, preset_config
 from hccepose.detect.targets import detection_loss, encode_targets
+from hccepose.train.config import DetectorTrainConfig
 from hccepose.train.distributed import (
     DistContext,
     all_true,
@@ -57,71 +56,8 @@ from hccepose.train.schedule import lr_factor, progress, projected_total
 log = logging.getLogger(__name__)
 
 
-#: default training steps per preset: cpu sized to about 6 minutes on 2 idle cores (benchmarks/detector.py
-#: measures time and AP); gpu a longer schedule at full resolution
-PRESET_ITERATIONS = {"cpu": 1000, "gpu": 10000}
-
-
-@dataclass
-class DetectorTrainConfig:
-    """Every setting of a detector run (``batch_size`` is per process). ``iterations``, ``minutes``,
-    ``lr_schedule``, ``warmup`` (share of the run) and ``lr_final_factor`` are the fields of
-    :class:`hccepose.train.schedule.Schedule`: the pose trainer's schedule code runs on them."""
-
-    dataset: str
-    out: str
-    split: str = "train_pbr"
-    obj_ids: tuple[int, ...] | None = None
-    preset: str = "cpu"
-    iterations: int | None = None  # None: PRESET_ITERATIONS[preset]
-    minutes: float | None = None
-    batch_size: int = 16
-    lr: float = 2e-3
-    lr_schedule: str = "cosine"
-    warmup: float = 0.05
-    lr_final_factor: float = 0.02
-    box_weight: float = 5.0
-    scale_range: tuple[float, float] = (0.6, 1.5)
-    min_visib_fract: float = 0.1
-    cache_images: bool = True
-    amp: bool = True
-    device: str = "auto"
-    workers: int = 0
-    threads: int | None = None
-    seed: int = 0
-    checkpoint_interval: int = 200
-    log_interval: int = 20
-    pretrained_backbone: str | None = None
-    tensorboard: bool = True
-    progress: bool = True
-
-    def __post_init__(self) -> None:
-        if self.iterations is None:
-            self.iterations = PRESET_ITERATIONS.get(self.preset, PRESET_ITERATIONS["cpu"])
-
-    def validate(self) -> None:
-        """ValueError naming the first bad setting."""
-        if self.iterations < 1 or self.batch_size < 1 or self.checkpoint_interval < 1 or self.log_interval < 1:
-            raise ValueError("iterations, batch_size, checkpoint_interval and log_interval must be >= 1")
-        if self.minutes is not None and not self.minutes > 0:
-            raise ValueError(f"minutes must be > 0, got {self.minutes}")
-        if not (self.lr > 0 and math.isfinite(self.lr)):
-            raise ValueError(f"lr must be a finite number > 0, got {self.lr}")
-        if not 0.0 <= self.warmup < 1.0:
-            raise ValueError(f"warmup must be a share of the run in [0, 1), got {self.warmup}")
-        if self.lr_schedule not in ("constant", "cosine"):
-            raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
-        lo, hi = self.scale_range
-        if not 0 < lo <= hi:
-            raise ValueError(f"scale_range must be 0 < low <= high, got {self.scale_range}")
-        if not 0.0 <= self.min_visib_fract <= 1.0:
-            raise ValueError(f"min_visib_fract must be in [0, 1], got {self.min_visib_fract}")
-
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["obj_ids"] = None if self.obj_ids is None else [int(i) for i in self.obj_ids]
-        d["scale_range"] = list(self.scale_range)
-        return d
+class RunExistsError(ConfigError, FileExistsError):
+    """A fresh run asked for in a folder that holds a checkpoint already (field ``resume``: resume it instead)."""
 
 
 @dataclass
@@ -252,7 +188,7 @@ def _resolve_obj_ids(dataset: BopDataset, cfg: DetectorTrainConfig) -> tuple[int
         return tuple(known)
     missing = sorted(set(cfg.obj_ids) - set(known))
     if missing:
-        raise ValueError(f"--obj-ids {missing} are not objects of {dataset.root} (its obj_ids: {known})")
+        raise ConfigError(f"{missing} are not objects of {dataset.root} (its obj_ids: {known})", field="obj_ids")
     return tuple(sorted(set(cfg.obj_ids)))
 
 
@@ -265,8 +201,8 @@ def _setup_model(cfg: DetectorTrainConfig, net_cfg: DetectorConfig, device: torc
     if path.is_file():
         ckpt = load_detector_checkpoint(path)
         if ckpt["config"] != net_cfg:
-            raise ValueError(f"{path} was trained with {ckpt['config']}; this run asks for {net_cfg} (use another "
-                             f"--out, or the same --preset / --obj-ids)")
+            raise ValueError(f"{path} was trained with {ckpt['config']}; this run asks for {net_cfg} (train into "
+                             f"another run folder, or with the same preset and obj_ids)")
         net.load_state_dict(ckpt["model"])
     elif cfg.pretrained_backbone:
         load_pretrained_backbone(net, cfg.pretrained_backbone)
@@ -282,12 +218,12 @@ def _setup_model(cfg: DetectorTrainConfig, net_cfg: DetectorConfig, device: torc
 
 def train_detector(cfg: DetectorTrainConfig, resume: bool = False) -> DetectorTrainResult:
     """Train a detector as ``cfg`` says (see the module docstring). ``resume``: continue from RUN/detector.pt;
-    without it an existing checkpoint there is an error (FileExistsError)."""
-    cfg.validate()
+    without it an existing checkpoint there is an error (:class:`RunExistsError`, a FileExistsError)."""
     t0 = time.monotonic()
     run_dir = Path(cfg.out)
     if not resume and (run_dir / CHECKPOINT_NAME).exists():
-        raise FileExistsError(f"{run_dir / CHECKPOINT_NAME} exists: pass --resume to continue it, or another --out")
+        raise RunExistsError(f"{run_dir / CHECKPOINT_NAME} exists: resume to continue it, or train into another "
+                             f"run folder", field="resume")
     dataset = BopDataset(cfg.dataset)
     obj_ids = _resolve_obj_ids(dataset, cfg)
     net_cfg = preset_config(cfg.preset, obj_ids)

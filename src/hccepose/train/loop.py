@@ -34,9 +34,9 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
-from hccepose.config import TrainConfig
 from hccepose.data import CropDataset, StepSampler, worker_init
 from hccepose.model.checkpoint import Checkpoint, ResumeState, save_checkpoint
+from hccepose.train.config import TrainConfig
 from hccepose.train.distributed import all_true, barrier, close_distributed, gather_rng_states, init_distributed
 from hccepose.train.logs import LossWindow, MetricsLogger, ProgressBar
 from hccepose.train.precision import autocast_context
@@ -67,6 +67,13 @@ class TrainResult:
     val_history: list[dict] = field(default_factory=list)
     skipped_steps: int = 0
     model: nn.Module | None = None  # the trained network (unwrapped, on the training device)
+
+    def summary(self) -> dict:
+        """The run's one-line JSON summary (what ``hccepose train`` prints, and a worker process reports)."""
+        return {"run_dir": str(self.run_dir), "status": self.status, "steps": self.steps,
+                "final_loss": self.final_loss, "best_score": self.best_score, "last": str(self.last_checkpoint),
+                "best": str(self.best_checkpoint) if self.best_checkpoint else None, "seconds": round(self.seconds, 1),
+                "skipped_steps": self.skipped_steps}
 
 
 def train(cfg: TrainConfig, *, resume: bool = False, inject_nan_at: Iterable[int] = ()) -> TrainResult:

@@ -13,19 +13,20 @@ import logging
 import os
 import queue
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from hccepose.config import TrainConfig, save_config
+from hccepose.config import save_config
+from hccepose.core.errors import ConfigError
 from hccepose.core.io import atomic_write_json
+from hccepose.train import worker
+from hccepose.train.config import TrainConfig
+from hccepose.train.worker import FINISHED
 
 log = logging.getLogger(__name__)
 
-#: statuses of a run that is done (the others, "diverged" and "failed", are run again on resume)
-FINISHED = ("completed", "time_budget")
 SUMMARY_FILE = "summary.json"
 RESULT_FILE = "result.json"
 
@@ -35,25 +36,25 @@ def object_dir(out: str | Path, obj_id: int) -> Path:
     return Path(out) / f"obj_{int(obj_id):06d}"
 
 
-def parse_obj_ids(spec: str, available: Sequence[int], where: str = "--obj-ids") -> list[int]:
-    """``all`` -> every id of ``available``; ``1,5,8`` -> those (sorted, each once). ValueError naming
-    ``where`` for a malformed list or an id that is not available."""
+def parse_obj_ids(spec: str, available: Sequence[int], field: str = "obj_ids") -> list[int]:
+    """``all`` -> every id of ``available``; ``1,5,8`` -> those (sorted, each once). ConfigError naming
+    ``field`` for a malformed list or an id that is not available."""
     spec = spec.strip()
     if spec.lower() == "all":
         if not available:
-            raise ValueError(f"{where} all: the dataset has no objects")
+            raise ConfigError("all: the dataset has no objects", field=field)
         return sorted(int(i) for i in available)
     try:
         ids = sorted({int(part) for part in spec.split(",") if part.strip()})
     except ValueError:
-        raise ValueError(f"{where}: expected 'all' or a comma-separated list of object ids such as 1,5,8, "
-                         f"got {spec!r}") from None
+        raise ConfigError(f"expected 'all' or a comma-separated list of object ids such as 1,5,8, got {spec!r}",
+                          field=field) from None
     if not ids:
-        raise ValueError(f"{where}: no object ids in {spec!r}")
+        raise ConfigError(f"no object ids in {spec!r}", field=field)
     missing = [i for i in ids if i not in set(available)]
     if missing:
-        raise ValueError(f"{where}: object(s) {missing} are not in the dataset's models_info.json (it has "
-                         f"{sorted(available)})")
+        raise ConfigError(f"object(s) {missing} are not in the dataset's models_info.json (it has "
+                          f"{sorted(available)})", field=field)
     return ids
 
 
@@ -95,8 +96,9 @@ def train_objects(cfg: TrainConfig, obj_ids: Sequence[int], out: str | Path, *, 
     out = Path(out)
     existing = sorted(p.name for p in out.glob("obj_*") if p.is_dir()) if out.is_dir() else []
     if existing and not resume:
-        raise ValueError(f"--out {out}: already holds object runs ({', '.join(existing[:5])}"
-                         f"{', ...' if len(existing) > 5 else ''}); give --resume to continue them, or another --out")
+        raise ConfigError(f"{out}: already holds object runs ({', '.join(existing[:5])}"
+                          f"{', ...' if len(existing) > 5 else ''}); resume to continue them, or train into another "
+                          f"folder", field="out")
     out.mkdir(parents=True, exist_ok=True)
     devices = list(devices) if devices else default_devices(cfg.run.device)
     t0 = time.monotonic()
@@ -166,8 +168,8 @@ def _train_here(cfg: TrainConfig, device: str) -> dict:
 
 
 def _train_subprocess(cfg: TrainConfig, device: str) -> dict:
-    """One object in a ``hccepose train`` subprocess on ``device`` (a GPU is made the child's only visible
-    one); its summary line is the result. A non-zero exit without one becomes a "failed" result."""
+    """One object in a worker subprocess (:mod:`hccepose.train.worker`) on ``device`` (a GPU is made the child's
+    only visible one); its summary line is the result. A non-zero exit without one becomes a "failed" result."""
     run_dir = Path(cfg.run.out)
     run_dir.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ)
@@ -178,8 +180,7 @@ def _train_subprocess(cfg: TrainConfig, device: str) -> dict:
     cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, device=child_device))
     request = save_config(cfg, run_dir / "request.yaml")
     resume = _resume_flag(cfg)
-    command = [sys.executable, "-m", "hccepose.cli", "train", "--config", str(request)]
-    command += ["--resume"] if resume else []
+    command = worker.command(str(request), resume)
     log.info("object %d: %s on %s: %s", cfg.data.obj_id, "resuming" if resume else "training", device,
              " ".join(command))
     t0 = time.monotonic()
@@ -189,7 +190,7 @@ def _train_subprocess(cfg: TrainConfig, device: str) -> dict:
     try:
         summary = json.loads(lines[-1])
     except (IndexError, ValueError):
-        return _failed(cfg, device, f"hccepose train exited with {proc.returncode} without a summary; see "
+        return _failed(cfg, device, f"the training worker exited with {proc.returncode} without a summary; see "
                                     f"{run_dir / 'train.log'}", time.monotonic() - t0)
     return {"obj_id": cfg.data.obj_id, "status": summary["status"], "steps": summary["steps"],
             "final_loss": summary["final_loss"], "best_score": summary["best_score"], "run_dir": str(run_dir),

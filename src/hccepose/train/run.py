@@ -15,13 +15,14 @@ import torch
 from torch import nn
 
 from hccepose.bop import BopDataset
-from hccepose.config import TrainConfig, leaves
+from hccepose.config import ConfigError, leaves
 from hccepose.core.model_info import ModelInfo
 from hccepose.core.threads import ThreadGovernor, parse_threads
 from hccepose.data import CropDataset
 from hccepose.mesh import Mesh
 from hccepose.model import HierarchicalLoss, NetworkConfig, build_network
 from hccepose.model.checkpoint import Checkpoint, SharedCheckpoint, load_checkpoint
+from hccepose.train.config import TrainConfig
 from hccepose.train.distributed import DistContext, resolve_device, restore_rng_state
 from hccepose.train.logs import LossWindow
 from hccepose.train.precision import adam_optimizer, amp_enabled
@@ -117,12 +118,12 @@ def setup_run(cfg: TrainConfig, ctx: DistContext, t_start: float) -> Run:
 
 
 def thread_governor(threads: str, device: torch.device, workers: int = 0) -> ThreadGovernor:
-    """``--threads``: a fixed count, or (``auto``) on a CPU the governor that keeps the faster of the count torch
-    starts with (all cores, or OMP_NUM_THREADS) less one per data-loading worker (each worker is a busy process
-    of its own) and one thread, as the machine's load changes (:mod:`hccepose.core.threads`); on a GPU the count
-    torch has. It never raises the count above torch's own, so a process that set one thread (a forked DDP rank,
-    say) keeps it."""
-    fixed = parse_threads(threads, "--threads")
+    """The ``threads`` setting: a fixed count, or (``auto``) on a CPU the governor that keeps the faster of the
+    count torch starts with (all cores, or OMP_NUM_THREADS) less one per data-loading worker (each worker is a
+    busy process of its own) and one thread, as the machine's load changes (:mod:`hccepose.core.threads`); on a
+    GPU the count torch has. It never raises the count above torch's own, so a process that set one thread (a
+    forked DDP rank, say) keeps it."""
+    fixed = parse_threads(threads, "threads")
     start = torch.get_num_threads()
     if fixed is None and device.type != "cpu":
         fixed = start
@@ -140,7 +141,7 @@ def resume_from(run: Run, resume: bool) -> None:
                              f"resume with obj_id {run.cfg.data.obj_id} / {run.net_cfg}")
         restore_training_state(run, ckpt)
     elif resume:
-        log.warning("--resume: %s does not exist, starting a fresh run", run.last_path)
+        log.warning("resume: %s does not exist, starting a fresh run", run.last_path)
     run.ddp = _wrap(run)
 
 
@@ -151,15 +152,16 @@ RESUME_MAY_CHANGE = ("data.dataset", "data.workers", "data.cache_images", "netwo
 
 
 def check_resume_settings(saved: dict, cfg: TrainConfig, path: Path) -> None:
-    """ValueError naming each setting that differs between the checkpoint's training config ``saved`` and the
-    resumed run's ``cfg`` (other than :data:`RESUME_MAY_CHANGE` and the run / validation sections): a resumed
-    run would otherwise silently mix two recipes. A changed step count is logged (the schedule follows it)."""
+    """ConfigError (field ``resume``) naming each setting that differs between the checkpoint's training config
+    ``saved`` and the resumed run's ``cfg`` (other than :data:`RESUME_MAY_CHANGE` and the run / validation
+    sections): a resumed run would otherwise silently mix two recipes. A changed step count is logged (the
+    schedule follows it)."""
     if not saved:  # a checkpoint without its config (written by hand): nothing to compare
         return
     try:
         old = TrainConfig.from_dict(saved, source=str(path))
     except ValueError as exc:  # ConfigError is a ValueError
-        log.warning("--resume: %s: its training settings cannot be read (%s); not compared", path, exc)
+        log.warning("resume: %s: its training settings cannot be read (%s); not compared", path, exc)
         return
     paths = [p for p, _, _ in leaves(TrainConfig)]
 
@@ -171,10 +173,10 @@ def check_resume_settings(saved: dict, cfg: TrainConfig, path: Path) -> None:
                and not p.startswith(("run.", "validation."))]
     if changed:
         listing = "; ".join(f"{p}: {before[p]!r} in the checkpoint, {now[p]!r} now" for p in changed)
-        raise ValueError(f"--resume: {path} was trained with other settings ({listing}); resume with the "
-                         f"checkpoint's settings (its config.yaml) or train into another --out")
+        raise ConfigError(f"{path} was trained with other settings ({listing}); resume with the checkpoint's "
+                          f"settings (its config.yaml) or train into another run folder", field="resume")
     if before["optim.iterations"] != now["optim.iterations"]:
-        log.warning("--resume: %s: %s steps now (%s before); the learning-rate schedule follows the new count",
+        log.warning("resume: %s: %s steps now (%s before); the learning-rate schedule follows the new count",
                     path, now["optim.iterations"], before["optim.iterations"])
 
 

@@ -1,18 +1,23 @@
 """The learning-rate schedule and the run's progress, on one clock: steps, or the time budget when the run has
 one (whichever is further on), for the warm-up and the decay alike.
 
-The functions read a config's ``optim`` section (:class:`hccepose.config.OptimSettings`: ``iterations``,
-``minutes``, ``lr_schedule``, ``warmup``, ``lr_final_factor``), or any object with those fields.
+The functions read a config's ``optim`` section (:class:`hccepose.train.config.OptimSettings`: ``iterations``,
+``minutes``, ``lr_schedule``, ``warmup``, ``lr_final_factor``), or any object with those fields. Importing this
+module does not import torch (the settings take :data:`LR_SCHEDULES` from here).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
-import torch
+if TYPE_CHECKING:
+    import torch
 
-from hccepose.train.distributed import DistContext, all_max
+    from hccepose.train.distributed import DistContext
+
+#: the learning-rate schedules :func:`lr_factor` knows
+LR_SCHEDULES = ("constant", "cosine")
 
 
 class Schedule(Protocol):
@@ -47,6 +52,8 @@ def lr_factor(optim: Schedule, step: int, progress: float) -> float:
 def progress(step: int, elapsed_s: float, optim: Schedule, ctx: DistContext, device: torch.device) -> float:
     """Fraction of the run done (steps, or the time budget when that is further on); the same on every rank
     (every rank must step with the same learning rate)."""
+    from hccepose.train.distributed import all_max
+
     p = step / optim.iterations
     if optim.minutes is not None:
         p = all_max(max(p, elapsed_s / (optim.minutes * 60.0)), ctx, device)

@@ -10,12 +10,12 @@ import numpy as np
 
 from hccepose.bop import BopDataset
 from hccepose.bop.models_dir import load_models_dir
-from hccepose.config import TrainConfig
 from hccepose.core.model_info import ModelInfo
 from hccepose.data import CropDataset, CropSettings, collect_instances
 from hccepose.mesh import Mesh
 from hccepose.model import NetworkConfig
 from hccepose.model.network import PRESETS
+from hccepose.train.config import TrainConfig
 
 
 def network_config(cfg: TrainConfig) -> NetworkConfig:

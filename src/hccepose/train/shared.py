@@ -33,7 +33,7 @@ from torch import nn
 
 from hccepose.bop import BopDataset
 from hccepose.bop.models_dir import load_models_dir
-from hccepose.config import TrainConfig
+from hccepose.core.errors import ConfigError
 from hccepose.core.model_info import ModelInfo
 from hccepose.core.threads import ThreadGovernor
 from hccepose.data import CropDataset, MultiObjectCropDataset
@@ -48,6 +48,7 @@ from hccepose.model.shared import (
     build_shared_network,
     check_conditioning,
 )
+from hccepose.train.config import TrainConfig
 from hccepose.train.distributed import (
     DistContext,
     barrier,
@@ -122,7 +123,7 @@ def train_shared(cfg: TrainConfig, obj_ids: Sequence[int], conditioning: str = D
     different network or conditioning). ``inject_nan_at``: steps whose loss is made NaN (tests)."""
     ids = [int(i) for i in obj_ids]
     if not ids or len(set(ids)) != len(ids):
-        raise ValueError(f"--obj-ids: a shared network needs distinct object ids, got {ids}")
+        raise ConfigError(f"a shared network needs distinct object ids, got {ids}", field="obj_ids")
     check_conditioning(conditioning, len(ids))
     t_start = time.monotonic()
     ctx = init_distributed(cfg.run.device)
@@ -182,14 +183,14 @@ def resume_shared(run: SharedRun, resume: bool) -> None:
         ckpt = load_any_checkpoint(run.last_path)
         if not isinstance(ckpt, SharedCheckpoint):
             raise ValueError(f"{run.last_path}: a one-object checkpoint (object {ckpt.obj_id}); a shared run "
-                             f"cannot resume from it (another --out?)")
+                             f"cannot resume from it (another run folder?)")
         if (ckpt.obj_ids, ckpt.network, ckpt.conditioning) != (run.obj_ids, run.net_cfg, run.conditioning):
             raise ValueError(f"{run.last_path}: written for objects {ckpt.obj_ids} / {ckpt.conditioning} / network "
                              f"{ckpt.network}, cannot resume with objects {run.obj_ids} / {run.conditioning} / "
                              f"{run.net_cfg}")
         restore_training_state(run, ckpt)  # type: ignore[arg-type]  # SharedRun has the fields it reads
     elif resume:
-        log.warning("--resume: %s does not exist, starting a fresh run", run.last_path)
+        log.warning("resume: %s does not exist, starting a fresh run", run.last_path)
     run.ddp = _wrap(run)  # type: ignore[arg-type]  # SharedRun has the fields _wrap reads
 
 
