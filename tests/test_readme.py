@@ -1,5 +1,7 @@
-"""The README cannot rot: every command in its bash blocks and its Python API block run here, in order, with
-tiny sizes (the substitutions below shrink them; they change sizes, never the commands' meaning)."""
+"""The README and the docs cannot rot: every command in the bash blocks of README.md, docs/guide.md and
+docs/deployment.md (in that order, in one folder) and the README's Python API block run here, with tiny sizes
+(the substitutions below shrink them; they change sizes, never the commands' meaning). Commands too expensive
+for this test or needing what is not here (a GPU, several machines) sit in ```text blocks."""
 
 from __future__ import annotations
 
@@ -12,7 +14,11 @@ from pathlib import Path
 
 import pytest
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+GUIDE = ROOT / "docs" / "guide.md"
+#: the pages whose bash blocks run, in this order (each uses what the ones before it wrote)
+PAGES = (README, GUIDE, ROOT / "docs" / "deployment.md")
 
 #: flag -> tiny value; applied to every command that has the flag.
 TINY = {
@@ -35,8 +41,8 @@ EXTRA = {
 MULTI_NODE = {"--nnodes": "1", "--master_addr": "127.0.0.1"}
 
 
-def readme_blocks(lang: str) -> list[str]:
-    return re.findall(rf"```{lang}\n(.*?)```", README.read_text(), flags=re.S)
+def readme_blocks(lang: str, page: Path = README) -> list[str]:
+    return re.findall(rf"```{lang}\n(.*?)```", page.read_text(), flags=re.S)
 
 
 #: placeholders of the commands quoted inline in the README's text -> what the test provides.
@@ -44,19 +50,34 @@ PLACEHOLDERS = {"DATASET": "mydata", "img.png": "image.png", "fx,fy,cx,cy": "586
                 "boxes.json": "boxes.json"}
 
 
-def readme_commands() -> list[list[str]]:
-    """The bash blocks' commands in order, then the inline `hccepose ...` commands of the text."""
+def page_commands(page: Path, inline: bool) -> list[list[str]]:
+    """A page's bash blocks' commands in order, then (``inline``) the `hccepose ...` commands of its text."""
     commands = []
-    for block in readme_blocks("bash"):
+    for block in readme_blocks("bash", page):
         for line in block.splitlines():
             if line.startswith(("hccepose ", "torchrun ")):
-                commands.append(shlex.split(line))
-    text = re.sub(r"```.*?```", "", README.read_text(), flags=re.S)
-    for inline in re.findall(r"`(hccepose [^`]+)`", text):
-        argv = [PLACEHOLDERS.get(a, a) for a in shlex.split(inline)]
-        if len(argv) > 2 or argv[1] == "demo":  # skip bare mentions such as `hccepose eval`
-            commands.append(argv)
+                commands.append([PLACEHOLDERS.get(a, a) for a in shlex.split(line)])
+    if inline:
+        text = re.sub(r"```.*?```", "", page.read_text(), flags=re.S)
+        for quoted in re.findall(r"`(hccepose [^`]+)`", text):
+            argv = [PLACEHOLDERS.get(a, a) for a in shlex.split(quoted)]
+            if len(argv) > 2 or argv[1] == "demo":  # skip bare mentions such as `hccepose eval`
+                commands.append(argv)
     return commands
+
+
+def readme_commands() -> list[list[str]]:
+    """The README's commands (bash blocks and inline), then the bash blocks of the other pages."""
+    commands = page_commands(README, inline=True)
+    for page in PAGES[1:]:
+        commands += page_commands(page, inline=False)
+    return commands
+
+
+def subcommand(argv: list[str]) -> str | None:
+    if argv[0] == "hccepose":
+        return argv[1]
+    return argv[argv.index("hccepose.cli") + 1] if "hccepose.cli" in argv else None
 
 
 def shrink(argv: list[str]) -> list[str]:
@@ -86,11 +107,13 @@ def to_process(argv: list[str]) -> list[str]:
 
 
 def test_readme_lists_every_subcommand():
+    """Every subcommand runs in one of the pages' commands and has its section in docs/guide.md."""
     from hccepose.cli import COMMANDS
 
-    used = {argv[1] for argv in readme_commands() if argv[0] == "hccepose"}
-    used |= {argv[argv.index("hccepose.cli") + 1] for argv in readme_commands() if "hccepose.cli" in argv}
+    used = {subcommand(argv) for argv in readme_commands()}
     assert set(COMMANDS) - used == set()
+    sections = set(re.findall(r"^## (\S+)$", GUIDE.read_text(), flags=re.M))
+    assert set(COMMANDS) - sections == set()
 
 
 @pytest.mark.slow
