@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from hccepose.core.geometry import crop_camera, crop_pixel_grid, square_crop
+from hccepose.model.checkpoint_files import LAST_CHECKPOINT
 from hccepose.pnp import solve_pose
 from hccepose.render import render_object
 from hccepose.rgbd import ModelSurface, solve_pose_rgbd
@@ -183,7 +184,7 @@ def part_b(demo: Path, out: Path, gt_boxes: bool, detections: Path | None = None
     t0 = time.perf_counter()
     sensor_ds = sensor_copy(demo / "dataset", out / "dataset_sensor")
     copy_s = time.perf_counter() - t0
-    ckpt = [checkpoint or demo / "run" / "last.pt"]
+    ckpt = [checkpoint or demo / "run" / LAST_CHECKPOINT]
     dets = detections or demo / "detections" / "test.json"
     boxes = {"gt_boxes": True} if gt_boxes or not dets.is_file() else {"detections": dets}
     common = {"progress": False, "threads": 1, **boxes}

@@ -82,6 +82,7 @@ def train_config(args: argparse.Namespace, seed: int, steps: int, out: Path):
 
 def train_run(args: argparse.Namespace, name: str, conditioning: str, seed: int, out: Path) -> tuple[list, float]:
     """Train one of RUNS; returns (checkpoint files, training wall seconds)."""
+    from hccepose.model.checkpoint_files import LAST_CHECKPOINT
     from hccepose.train.objects import object_dir, train_objects
     from hccepose.train.shared import train_shared
 
@@ -92,7 +93,7 @@ def train_run(args: argparse.Namespace, name: str, conditioning: str, seed: int,
         bad = [o for o in summary["objects"] if o["status"] != "completed"]
         if bad:
             raise RuntimeError(f"per-object training failed: {bad}")
-        return [object_dir(out, i) / "last.pt" for i in ids], time.perf_counter() - t0
+        return [object_dir(out, i) / LAST_CHECKPOINT for i in ids], time.perf_counter() - t0
     steps = args.steps * len(ids) if name == "shared_same_total" else args.steps
     result = train_shared(train_config(args, seed, steps, out), ids, conditioning, resume=out.is_dir())
     if result.status != "completed":

@@ -191,3 +191,17 @@ def test_model_info_reads_the_version_1_checkpoint_form():
     assert ModelInfo.from_dict(legacy) == _info()
     with pytest.raises(KeyError):
         ModelInfo.from_dict({"diameter": 1.0})
+
+
+def test_find_checkpoint_prefers_best(tmp_path):
+    from hccepose.model.checkpoint_files import BEST_CHECKPOINT, CHECKPOINT_NAMES, LAST_CHECKPOINT, find_checkpoint
+
+    assert (BEST_CHECKPOINT, LAST_CHECKPOINT) == CHECKPOINT_NAMES == ("best.pt", "last.pt")
+    assert find_checkpoint(tmp_path) is None
+    (tmp_path / BEST_CHECKPOINT).mkdir()  # a folder of that name is no checkpoint
+    assert find_checkpoint(tmp_path) is None
+    (tmp_path / LAST_CHECKPOINT).write_bytes(b"")
+    assert find_checkpoint(str(tmp_path)) == tmp_path / LAST_CHECKPOINT
+    (tmp_path / BEST_CHECKPOINT).rmdir()
+    (tmp_path / BEST_CHECKPOINT).write_bytes(b"")
+    assert find_checkpoint(tmp_path) == tmp_path / BEST_CHECKPOINT

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from hccepose.core.devices import check_device
 from hccepose.core.io import atomic_write_json, ensure_owned_or_new, mark_owned, remove_owned
+from hccepose.model.checkpoint_files import LAST_CHECKPOINT
 
 log = logging.getLogger(__name__)
 
@@ -173,7 +174,7 @@ def train_network(cfg: DemoConfig, dataset: Path, run_dir: Path) -> dict:
     settings = {**recipe("cpu"), "batch_size": cfg.batch_size, "iterations": cfg.iterations, "minutes": cfg.minutes,
                 "seed": cfg.seed, "device": cfg.device, "threads": cfg.threads}
     key = {"dataset": str(dataset.resolve()), "dataset_settings": _dataset_key(dataset), **settings}
-    return _reuse_or_train(run_dir, key, "last.pt", lambda: train(TrainConfig.from_dict({
+    return _reuse_or_train(run_dir, key, LAST_CHECKPOINT, lambda: train(TrainConfig.from_dict({
         **settings, "dataset": str(dataset), "obj_id": 1, "split": "train_pbr", "out": str(run_dir),
         "workers": cfg.loader_workers, "val_split": "val", "progress": cfg.progress,
     }, source="demo")))
@@ -255,7 +256,7 @@ def run_demo(cfg: DemoConfig) -> dict:
     split = cfg.score_split
     detection, detection_timing = stage("detect_s", f"[4/6] detecting on the {split} split -> {dets_file}",
                       lambda: detect_and_score(cfg, dataset, det_dir, dets_file))
-    checkpoints = [run_dir / "last.pt"]
+    checkpoints = [run_dir / LAST_CHECKPOINT]
     common = {"device": cfg.device, "progress": cfg.progress, "threads": cfg.threads}
     pred = stage("predict_s", f"[5/6] predicting on the {split} split from the detections -> {pred_dir}, and from "
                  f"GT boxes -> {oracle_dir}",

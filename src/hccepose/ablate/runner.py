@@ -45,6 +45,7 @@ import numpy as np
 from hccepose.ablate.arms import INFERENCES, NETWORKS, STUDIES, parse_studies, units
 from hccepose.core.errors import RunError
 from hccepose.core.io import atomic_write_json, ensure_owned_or_new, mark_owned, remove_owned
+from hccepose.model.checkpoint_files import LAST_CHECKPOINT
 
 log = logging.getLogger(__name__)
 
@@ -232,9 +233,9 @@ def _train_stage(tcfg, run_dir: Path, key: dict) -> dict:  # noqa: ANN001
     """Train (or continue, or reuse) one network; returns what happened."""
     from hccepose.train.loop import train
 
-    if _read_json(run_dir / DONE_FILE) == key and (run_dir / "last.pt").is_file():
+    if _read_json(run_dir / DONE_FILE) == key and (run_dir / LAST_CHECKPOINT).is_file():
         return {"cached": True}
-    resume = _read_json(run_dir / STARTED_FILE) == key and (run_dir / "last.pt").is_file()
+    resume = _read_json(run_dir / STARTED_FILE) == key and (run_dir / LAST_CHECKPOINT).is_file()
     if not resume:
         remove_owned(run_dir, "ablate: a network folder")
         mark_owned(run_dir, MADE_BY, what="training run")
@@ -289,7 +290,7 @@ def run_unit(cfg: AblationConfig, base: dict[str, Any], net: str, seed: int, var
         tcfg = train_config(base, net, seed, run_dir, device)
         tkey = train_key(tcfg)
         trained = _train_stage(tcfg, run_dir, tkey)
-        checkpoint = run_dir / "last.pt"
+        checkpoint = run_dir / LAST_CHECKPOINT
     done: dict[str, Any] = {}
     estimator = None
     for variant in variants:
@@ -384,7 +385,7 @@ def interrupted_trainings(cfg: AblationConfig, base: dict[str, Any]) -> list[str
         for net in units(cfg.studies):
             run_dir = network_dir(cfg.out, net, seed)
             key = train_key(train_config(base, net, seed, run_dir, "cpu"))
-            if (run_dir / "last.pt").is_file() and _read_json(run_dir / DONE_FILE) != key \
+            if (run_dir / LAST_CHECKPOINT).is_file() and _read_json(run_dir / DONE_FILE) != key \
                     and _read_json(run_dir / STARTED_FILE) == key:
                 found.append(f"{net} seed {seed}")
     return found

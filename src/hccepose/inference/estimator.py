@@ -49,6 +49,7 @@ from hccepose.core.geometry import CropBox, crop_pixel_grid, square_crop
 from hccepose.core.model_info import ModelInfo
 from hccepose.detect.boxes import BoxDetection
 from hccepose.inference.runtime import RUNTIMES, OnnxPoseNetwork, check_runtime, default_threads
+from hccepose.model.checkpoint_files import BEST_CHECKPOINT, LAST_CHECKPOINT, find_checkpoint
 from hccepose.model.decode import DecodedOutput, decode_codes
 from hccepose.pnp.solver import solve_pose
 from hccepose.rgbd import ModelSurface, RGBDSettings, check_depth, solve_pose_rgbd
@@ -508,10 +509,10 @@ def resolve_checkpoint(path: str | Path) -> Path:
     """A checkpoint file, or a run directory's best.pt (else last.pt)."""
     path = Path(path)
     if path.is_dir():
-        for name in ("best.pt", "last.pt"):
-            if (path / name).is_file():
-                return path / name
-        raise FileNotFoundError(f"{path}: run directory has no best.pt or last.pt")
+        found = find_checkpoint(path)
+        if found is None:
+            raise FileNotFoundError(f"{path}: run directory has no {BEST_CHECKPOINT} or {LAST_CHECKPOINT}")
+        return found
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
     return path

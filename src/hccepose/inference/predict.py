@@ -46,6 +46,7 @@ from hccepose.detect.boxes import BoxDetection, DetectionFile, DetectionSource, 
 from hccepose.detect.files import select_for_targets
 from hccepose.inference.estimator import STAGES, BoxDetector, Estimator, PoseEstimate
 from hccepose.inference.runtime import torch_loaded
+from hccepose.model.checkpoint_files import find_checkpoint
 
 # torch is imported by what needs it (a checkpoint, the detector): exported .onnx networks with GT boxes or a
 # detection file run without it
@@ -193,20 +194,17 @@ def select_bop19(boxes: Sequence[BoxDetection], scene_id: int, im_id: int,
     return sorted(kept, key=lambda b: -b.score)
 
 
-_CHECKPOINT_NAMES = ("best.pt", "last.pt")
-
-
 def expand_checkpoints(paths: Sequence[str | Path]) -> list[Path]:
     """Checkpoint files and run folders as given, except that a folder of per-object runs (``hccepose train
     --obj-ids``: ``obj_XXXXXX/`` subfolders, no checkpoint of its own) becomes each of its runs that holds a
     checkpoint (a warning names the others, and runs whose ``result.json`` does not say they finished)."""
     out: list[Path] = []
     for path in map(Path, paths):
-        if not path.is_dir() or any((path / n).is_file() for n in _CHECKPOINT_NAMES):
+        if not path.is_dir() or find_checkpoint(path) is not None:
             out.append(path)
             continue
         runs = sorted(d for d in path.glob("obj_*") if d.is_dir())
-        with_ckpt = [d for d in runs if any((d / n).is_file() for n in _CHECKPOINT_NAMES)]
+        with_ckpt = [d for d in runs if find_checkpoint(d) is not None]
         if not with_ckpt:
             out.append(path)  # the loader names the folder without checkpoints
             continue

@@ -1,5 +1,5 @@
 """Networks (:mod:`.network`), the hierarchical loss (:mod:`.loss`), the one output decoder (:mod:`.decode`) and
-the checkpoint record (:mod:`.checkpoint`)."""
+the checkpoint record (:mod:`.checkpoint`) and its file names in a run folder (:mod:`.checkpoint_files`)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,10 @@ from hccepose.core.lazy import lazy_exports
 #: public name -> the submodule defining it, imported on first use (``import hccepose.X.sub`` does not
 #: import the others: the submodules that need no torch stay torch-free)
 _EXPORTS = {
+    "BEST_CHECKPOINT": "checkpoint_files",
+    "CHECKPOINT_NAMES": "checkpoint_files",
+    "LAST_CHECKPOINT": "checkpoint_files",
+    "find_checkpoint": "checkpoint_files",
     "CHECKPOINT_FORMAT": "checkpoint",
     "CHECKPOINT_VERSION": "checkpoint",
     "Checkpoint": "checkpoint",

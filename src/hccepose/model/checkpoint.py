@@ -1,6 +1,7 @@
 """The checkpoint: one typed record (:class:`Checkpoint`) of a trained network and what running or resuming it needs.
 
-One schema, written and read here only: training saves it (``RUN_DIR/last.pt``, ``best.pt``) and resumes from
+One schema, written and read here only: training saves it (``RUN_DIR/last.pt``, ``best.pt``: the names are
+:mod:`hccepose.model.checkpoint_files`'s, re-exported here) and resumes from
 it, inference loads it (:func:`load_checkpoint`, :func:`build_model`) without importing the trainer.
 
 On disk a checkpoint is a ``torch.save``'d dict of tensors and plain Python values (loaded with
@@ -28,6 +29,7 @@ from torch import nn
 
 from hccepose.core.io import atomic_write
 from hccepose.core.model_info import ModelInfo
+from hccepose.model.checkpoint_files import BEST_CHECKPOINT, LAST_CHECKPOINT, find_checkpoint  # noqa: F401 (here too)
 from hccepose.model.network import NetworkConfig, build_network
 from hccepose.model.shared import DEFAULT_CONDITIONING, SharedCodeNetwork
 from hccepose.model.torch_files import read_torch_file

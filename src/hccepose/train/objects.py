@@ -21,6 +21,7 @@ from pathlib import Path
 from hccepose.config import save_config
 from hccepose.core.errors import ConfigError
 from hccepose.core.io import atomic_write_json
+from hccepose.model.checkpoint_files import LAST_CHECKPOINT
 from hccepose.train import worker
 from hccepose.train.config import TrainConfig
 from hccepose.train.worker import FINISHED
@@ -145,7 +146,7 @@ def train_objects(cfg: TrainConfig, obj_ids: Sequence[int], out: str | Path, *, 
 
 
 def _resume_flag(cfg: TrainConfig) -> bool:
-    return (Path(cfg.run.out) / "last.pt").is_file()
+    return (Path(cfg.run.out) / LAST_CHECKPOINT).is_file()
 
 
 def _train_here(cfg: TrainConfig, device: str) -> dict:

@@ -22,6 +22,7 @@ from hccepose.data import CropDataset
 from hccepose.mesh import Mesh
 from hccepose.model import HierarchicalLoss, NetworkConfig, build_network
 from hccepose.model.checkpoint import Checkpoint, SharedCheckpoint, load_checkpoint
+from hccepose.model.checkpoint_files import BEST_CHECKPOINT, LAST_CHECKPOINT
 from hccepose.train.config import TrainConfig
 from hccepose.train.distributed import DistContext, resolve_device, restore_rng_state
 from hccepose.train.logs import LossWindow
@@ -71,11 +72,11 @@ class Run:
 
     @property
     def last_path(self) -> Path:
-        return self.run_dir / "last.pt"
+        return self.run_dir / LAST_CHECKPOINT
 
     @property
     def best_path(self) -> Path:
-        return self.run_dir / "best.pt"
+        return self.run_dir / BEST_CHECKPOINT
 
     @property
     def state_buffers(self) -> list[torch.Tensor]:
