@@ -90,7 +90,7 @@ def test_instance_scores_average_to_the_pooled_scores():
 
 def test_arms_and_units():
     assert parse_studies("all") == STUDIES and parse_studies("weighting,codec") == ("codec", "weighting")
-    with pytest.raises(ValueError, match="--study"):
+    with pytest.raises(ValueError, match="studies"):
         parse_studies("codecs")
     work = units(STUDIES)
     assert list(work) == ["hbce-h3", "cce-h3", "hcce-h3", "hcce-h0", "hcce-h1"]
@@ -162,7 +162,7 @@ def test_strategy_variants_share_the_network_and_differ_in_one_setting(dataset, 
     trained = json.loads((out / "ablation.json").read_text())["studies"]["strategy"]["arms"]
     for ours_arm, their_arm in zip(given["studies"]["strategy"]["arms"], trained):
         assert ours_arm["per_seed"] == their_arm["per_seed"]
-    with pytest.raises(ValueError, match="only --study strategy"):
+    with pytest.raises(ValueError, match="only the strategy study"):
         runner.run_ablation(_cfg(dataset, tmp_path / "bad", studies="codec", checkpoints=(str(ckpt),)))
 
 
@@ -193,7 +193,7 @@ def test_a_killed_ablation_continues_where_it_stopped(dataset, tmp_path, monkeyp
     stopped = out / "networks" / "hcce-h3" / "seed0"
     assert load_checkpoint(stopped / "last.pt").step == 2
     assert (out / "predictions" / "hcce-h1" / "default" / "seed0" / "ablate_done.json").is_file()
-    with pytest.raises(ValueError, match="--resume"):  # never silently started over
+    with pytest.raises(ValueError, match="resume"):  # never silently started over
         runner.run_ablation(cfg)
     monkeypatch.setattr(loop, "train_step", real_step)
     calls["train"] = 0

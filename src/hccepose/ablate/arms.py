@@ -24,6 +24,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from hccepose.core.errors import ConfigError
+
 STUDIES = ("codec", "weighting", "strategy")
 
 
@@ -112,15 +114,15 @@ NOT_RUN = {"codec": [("ZebraPose (binary vertex codes)", 55.85, "needs per-verte
 
 def parse_studies(spec: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
     """``all``, one study name, or a comma-separated list -> study names in the order of :data:`STUDIES`
-    (ValueError naming --study)."""
+    (ConfigError naming the field ``studies``)."""
     parts = spec.split(",") if isinstance(spec, str) else list(spec)
     names = {p.strip() for p in parts if p.strip()}
     if "all" in names:
         return STUDIES
     unknown = sorted(names - set(STUDIES))
     if unknown or not names:
-        raise ValueError(f"--study must be all or one or more of {', '.join(STUDIES)} (comma-separated), got "
-                         f"{spec!r}")
+        raise ConfigError(f"must be all or one or more of {', '.join(STUDIES)} (comma-separated), got {spec!r}",
+                          field="studies")
     return tuple(s for s in STUDIES if s in names)
 
 

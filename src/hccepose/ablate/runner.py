@@ -3,7 +3,7 @@ predicted and scored on the same test split, each step cached on disk and resuma
 
 ``OUT`` holds (all written atomically, every folder carrying the ``.hccepose-owned`` marker):
 
-- ``plan.json``: the settings (the steps per network fixed once, also when ``--minutes`` chose them);
+- ``plan.json``: the settings (the steps per network fixed once, also when ``minutes`` chose them);
 - ``networks/NET/seedK/``: one training run (``hccepose train``'s folder: ``last.pt``, ``config.yaml``,
   ``metrics.jsonl``), with ``ablate_key.json`` (the settings it was started with) and ``ablate_done.json``
   (written when it finished);
@@ -28,7 +28,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import math
 import os
 import queue
 import subprocess
@@ -43,122 +42,124 @@ from typing import Any
 import numpy as np
 
 from hccepose.ablate.arms import INFERENCES, NETWORKS, STUDIES, parse_studies, units
-from hccepose.core.errors import RunError
-from hccepose.core.io import atomic_write_json, ensure_owned_or_new, mark_owned, remove_owned
+from hccepose.ablate.layout import (
+    DONE_FILE,
+    MADE_BY,
+    PLAN_FILE,
+    STARTED_FILE,
+    canonical,
+    network_dir,
+    prediction_dir,
+    prediction_key,
+    read_json,
+    seed_list,
+    train_key,
+)
+from hccepose.config import setting, validate
+from hccepose.core.devices import check_device, resolve_device
+from hccepose.core.errors import ConfigError, MissingPathError, RunError
+from hccepose.core.io import atomic_write_json, check_plain_name, ensure_owned_or_new, mark_owned, remove_owned
+from hccepose.core.threads import parse_threads
 from hccepose.model.checkpoint_files import LAST_CHECKPOINT
+from hccepose.model.names import PRESET_NAMES
+from hccepose.train.config import RECIPES
 
 log = logging.getLogger(__name__)
 
-MADE_BY = "hccepose ablate"
-PLAN_FILE = "plan.json"
-STARTED_FILE = "ablate_key.json"
-DONE_FILE = "ablate_done.json"
-#: the steps of the timing probe of ``--minutes`` (the first ``PROBE_SKIP`` are not timed: start-up)
+#: the steps of the timing probe of ``minutes`` (the first ``PROBE_SKIP`` are not timed: start-up)
 PROBE_STEPS, PROBE_SKIP = 40, 10
 #: network outputs an estimator keeps for the next inference variant (bytes)
 MEMO_BYTES = 1 << 30
 
 
-@dataclass
+@dataclass(frozen=True)
 class AblationConfig:
-    """Every setting of one ablation (the CLI's flags)."""
+    """Every setting of one ablation. ``studies`` may be given as ``all`` or a comma-separated string; it is
+    kept as the study names in the order of :data:`STUDIES`. With ``checkpoints`` (one given network per seed)
+    ``seeds`` becomes their count and ``first_seed`` 0."""
 
-    dataset: str
-    out: str = "ablation"
-    obj_id: int = 1
-    studies: tuple[str, ...] = STUDIES
-    seeds: int = 3
-    first_seed: int = 0
-    recipe: str = "paper"  # the training recipe (config.RECIPES): paper (the defaults, for GPUs) or cpu
-    preset: str | None = None  # network preset over the recipe's
-    input_size: int | None = None
-    levels: int | None = None
-    batch_size: int | None = None
-    iterations: int | None = None  # steps per network (default: the recipe's)
-    minutes: float | None = None  # or: the training time of all networks together; the steps follow from a probe
-    train_split: str = "train_pbr"
-    val_split: str | None = "val"  # validation (decode levels, best.pt) during training; None: none
-    split: str = "test"  # the scored split
-    detections: str | None = None  # a detection file for the scored split; None: GT boxes
-    checkpoints: tuple[str, ...] | None = None  # strategy study only: given networks (one per "seed"), not trained
-    device: str = "auto"
-    jobs: int | None = None  # parallel units (default: one per visible GPU, else 1)
-    threads: str = "auto"  # CPU threads of each training and prediction
-    vsd: bool = True
-    replicates: int = 2000
-    resume: bool = False
-    fresh: bool = False
-    progress: bool = False
-    report_only: bool = False  # only (re)write ablation.json / .md / the page from what OUT holds
+    dataset: str = setting(help="BOP dataset root (models/, the training, validation and scored splits)")
+    out: str = setting("ablation", help="output folder")
+    obj_id: int = setting(1, help="object")
+    studies: tuple[str, ...] = setting(STUDIES, help=f"all, or one or more of {', '.join(STUDIES)} "
+                                                     f"(comma-separated)")
+    seeds: int = setting(3, help="training seeds per network", min=1)
+    first_seed: int = setting(0, help="the first seed")
+    recipe: str = setting("paper", help="training recipe: paper (resnet34, 256 px, 8 levels, 50,000 steps; for "
+                                        "GPUs) or cpu (lite, 64 px, 4 levels; for a laptop)", choices=tuple(RECIPES))
+    preset: str | None = setting(None, help="network preset over the recipe's", choices=PRESET_NAMES)
+    input_size: int | None = setting(None, help="network input size over the recipe's", min=1)
+    levels: int | None = setting(None, help="code levels over the recipe's", min=1)
+    batch_size: int | None = setting(None, help="batch size over the recipe's", min=1)
+    iterations: int | None = setting(None, help="training steps per network (default: the recipe's)", min=1)
+    minutes: float | None = setting(None, help="instead of iterations, the training time of all networks "
+                                               "together: a short timed probe sets the steps per network (the "
+                                               "same for every arm)", above=0)
+    train_split: str = setting("train_pbr", help="the training split")
+    val_split: str | None = setting("val", help="validation during training (the decode levels are chosen there); "
+                                                "none: no validation")
+    split: str = setting("test", help="the split predicted and scored")
+    detections: str | None = setting(None, help="a detection file of the scored split (default: GT boxes, so that "
+                                                "the arms differ only in the pose stage)")
+    checkpoints: tuple[str, ...] | None = setting(None, help="the strategy study only: run it on these trained "
+                                                             "networks (one per seed) instead of training HCCE-h3 "
+                                                             "networks")
+    device: str = setting("auto", help="auto, cpu, cuda")
+    jobs: int | None = setting(None, help="units (a network and seed) run at once, each in its own process "
+                                          "(default: one per visible GPU, else 1)", min=1)
+    threads: str = setting("auto", help="CPU threads of each training and prediction: a count (repeatable) or auto")
+    vsd: bool = setting(True, help="score with VSD (without it AR = mean of MSSD and MSPD)")
+    replicates: int = setting(2000, help="bootstrap replicates", min=1)
+    resume: bool = setting(False, help="continue trainings that stopped after a checkpoint")
+    fresh: bool = setting(False, help="remove the output folder first (only a folder ablate made)")
+    progress: bool = setting(False, help="progress bars of training and prediction")
+    report_only: bool = setting(False, help="only rewrite ablation.json, ablation.md and the page from what the "
+                                            "output folder holds (a stopped or running ablation: the arms and "
+                                            "seeds finished so far)")
 
-    def check(self) -> None:
-        """The settings, before anything is written (ValueError naming the flag)."""
-        from hccepose.config import RECIPES
-        from hccepose.core.io import check_plain_name
-        from hccepose.core.threads import parse_threads
-
-        self.studies = parse_studies(self.studies)
-        if not Path(self.dataset).is_dir():
-            raise FileNotFoundError(f"--dataset: no such folder: {self.dataset}")
-        if self.recipe not in RECIPES:
-            raise ValueError(f"--recipe must be one of {', '.join(sorted(RECIPES))}, got {self.recipe!r}")
-        for name in ("seeds", "iterations", "jobs", "replicates", "input_size", "levels", "batch_size"):
-            value = getattr(self, name)
-            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
-                raise ValueError(f"--{name.replace('_', '-')} must be an integer >= 1, got {value!r}")
+    def __post_init__(self) -> None:
+        """The fields' own limits (:func:`validate`), then the rules between fields (ConfigError naming one);
+        ``studies`` and ``checkpoints`` normalised. Files and folders are checked where they are used."""
+        object.__setattr__(self, "studies", parse_studies(self.studies))
+        validate(self)
         if self.iterations is not None and self.minutes is not None:
-            raise ValueError("give --iterations or --minutes, not both")
-        if self.minutes is not None and not (isinstance(self.minutes, (int, float)) and math.isfinite(self.minutes)
-                                             and self.minutes > 0):
-            raise ValueError(f"--minutes must be a number > 0, got {self.minutes!r}")
-        parse_threads(self.threads)
+            raise ConfigError("not allowed with iterations: give the steps or the time, not both", field="minutes")
+        try:
+            parse_threads(self.threads)
+        except ValueError:
+            raise ConfigError(f"must be 'auto' or a positive integer, got {self.threads!r}", field="threads") from None
         for name in ("train_split", "split") + (("val_split",) if self.val_split else ()):
-            check_plain_name(getattr(self, name), "--" + name.replace("_", "-"))
-        root = Path(self.dataset)
-        for name in ("train_split", "split"):
-            if not (root / getattr(self, name)).is_dir():
-                raise FileNotFoundError(f"--{name.replace('_', '-')}: {root / getattr(self, name)} does not exist")
-        if self.val_split and not (root / self.val_split).is_dir():
-            raise FileNotFoundError(f"--val-split: {root / self.val_split} does not exist (--val-split none: "
-                                    f"train without validation)")
-        if self.detections is not None and not Path(self.detections).is_file():
-            raise FileNotFoundError(f"--detections: no such file: {self.detections}")
+            try:
+                check_plain_name(getattr(self, name), name)
+            except ValueError:
+                raise ConfigError(f"{getattr(self, name)!r} must be a plain name (no '/', '..', absolute path or "
+                                  f"spaces around it)", field=name) from None
         if self.checkpoints:
             if self.studies != ("strategy",):
-                raise ValueError("--checkpoints: only --study strategy runs on given networks (the codec and "
-                                 "weighting studies train their arms)")
-            for path in self.checkpoints:
-                if not Path(path).is_file():
-                    raise FileNotFoundError(f"--checkpoints: no such checkpoint file: {path}")
-            self.checkpoints = tuple(str(p) for p in self.checkpoints)
-            self.seeds, self.first_seed = len(self.checkpoints), 0
+                raise ConfigError("only the strategy study runs on given networks (the codec and weighting "
+                                  "studies train their arms)", field="checkpoints")
+            object.__setattr__(self, "checkpoints", tuple(str(p) for p in self.checkpoints))
+            object.__setattr__(self, "seeds", len(self.checkpoints))
+            object.__setattr__(self, "first_seed", 0)
 
 
-# ---------------------------------------------------------------------------------------------------- layout
-
-
-def network_dir(out: str | Path, net: str, seed: int) -> Path:
-    return Path(out) / "networks" / net / f"seed{seed}"
-
-
-def prediction_dir(out: str | Path, net: str, variant: str, seed: int) -> Path:
-    return Path(out) / "predictions" / net / variant / f"seed{seed}"
-
-
-def seed_list(cfg: AblationConfig) -> list[int]:
-    return list(range(cfg.first_seed, cfg.first_seed + cfg.seeds))
-
-
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text()) if path.is_file() else None
-    except (OSError, ValueError):
-        return None
-
-
-def _canonical(value: Any) -> Any:
-    """A JSON round trip (tuples become lists), so a key compares equal to the one read back from disk."""
-    return json.loads(json.dumps(value, sort_keys=True, default=str))
+def check_inputs(cfg: AblationConfig) -> None:
+    """The dataset's folders and the given files exist (MissingPathError naming the setting), before anything is
+    written."""
+    root = Path(cfg.dataset)
+    if not root.is_dir():
+        raise MissingPathError(f"no such folder: {cfg.dataset}", field="dataset")
+    for name in ("train_split", "split"):
+        if not (root / getattr(cfg, name)).is_dir():
+            raise MissingPathError(f"{root / getattr(cfg, name)} does not exist", field=name)
+    if cfg.val_split and not (root / cfg.val_split).is_dir():
+        raise MissingPathError(f"{root / cfg.val_split} does not exist (none: train without validation)",
+                               field="val_split")
+    if cfg.detections is not None and not Path(cfg.detections).is_file():
+        raise MissingPathError(f"no such file: {cfg.detections}", field="detections")
+    for path in cfg.checkpoints or ():
+        if not Path(path).is_file():
+            raise MissingPathError(f"no such checkpoint file: {path}", field="checkpoints")
 
 
 # ---------------------------------------------------------------------------------------------------- settings
@@ -166,7 +167,7 @@ def _canonical(value: Any) -> Any:
 
 def base_settings(cfg: AblationConfig, iterations: int | None) -> dict[str, Any]:
     """The TrainConfig leaf settings every network shares: the recipe, the scale overrides, the data."""
-    from hccepose.config import recipe
+    from hccepose.train.config import recipe
 
     settings = recipe(cfg.recipe)
     for name in ("preset", "input_size", "levels", "batch_size"):
@@ -182,23 +183,10 @@ def base_settings(cfg: AblationConfig, iterations: int | None) -> dict[str, Any]
 
 def train_config(base: dict[str, Any], net: str, seed: int, run_dir: Path, device: str):  # noqa: ANN201
     """The TrainConfig of one network and seed (what differs between networks: :meth:`Network.changes`)."""
-    from hccepose.config import TrainConfig
+    from hccepose.train.config import TrainConfig
 
     return TrainConfig.from_dict({**base, **NETWORKS[net].changes(), "seed": seed, "out": str(run_dir),
                                   "device": device}, source="ablate")
-
-
-def train_key(tcfg) -> dict:  # noqa: ANN001
-    """What makes a trained network: its settings without where it is written, the device and the progress bar."""
-    data = tcfg.to_dict()
-    for name in ("out", "device", "progress"):
-        data["run"].pop(name, None)
-    return _canonical(data)
-
-
-def prediction_key(cfg: AblationConfig, tkey: dict, variant: str) -> dict:
-    return _canonical({"train": tkey, "inference": INFERENCES[variant].settings(), "split": cfg.split,
-                       "boxes": str(Path(cfg.detections).resolve()) if cfg.detections else "gt", "vsd": cfg.vsd})
 
 
 # ---------------------------------------------------------------------------------------------------- one unit
@@ -233,9 +221,9 @@ def _train_stage(tcfg, run_dir: Path, key: dict) -> dict:  # noqa: ANN001
     """Train (or continue, or reuse) one network; returns what happened."""
     from hccepose.train.loop import train
 
-    if _read_json(run_dir / DONE_FILE) == key and (run_dir / LAST_CHECKPOINT).is_file():
+    if read_json(run_dir / DONE_FILE) == key and (run_dir / LAST_CHECKPOINT).is_file():
         return {"cached": True}
-    resume = _read_json(run_dir / STARTED_FILE) == key and (run_dir / LAST_CHECKPOINT).is_file()
+    resume = read_json(run_dir / STARTED_FILE) == key and (run_dir / LAST_CHECKPOINT).is_file()
     if not resume:
         remove_owned(run_dir, "ablate: a network folder")
         mark_owned(run_dir, MADE_BY, what="training run")
@@ -295,8 +283,8 @@ def run_unit(cfg: AblationConfig, base: dict[str, Any], net: str, seed: int, var
     estimator = None
     for variant in variants:
         pred_dir = prediction_dir(cfg.out, net, variant, seed)
-        pkey = prediction_key(cfg, tkey, variant)
-        if _read_json(pred_dir / DONE_FILE) == pkey and (pred_dir / "instances.json").is_file():
+        pkey = prediction_key(tkey, variant, cfg.split, cfg.detections, cfg.vsd)
+        if read_json(pred_dir / DONE_FILE) == pkey and (pred_dir / "instances.json").is_file():
             done[variant] = {"cached": True}
             continue
         if estimator is None:
@@ -308,14 +296,6 @@ def run_unit(cfg: AblationConfig, base: dict[str, Any], net: str, seed: int, var
 
 
 # ---------------------------------------------------------------------------------------------------- the run
-
-
-def resolve_device(device: str) -> str:
-    import torch
-
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    return device
 
 
 def worker_devices(cfg: AblationConfig) -> list[str]:
@@ -342,20 +322,20 @@ def _probe_seconds_per_step(cfg: AblationConfig, base: dict[str, Any], device: s
         result = train(train_config(probe, net, cfg.first_seed, Path(tmp) / "run", device))
     times = {r["step"]: r["elapsed_s"] for r in result.history if r.get("kind") == "train"}
     if PROBE_SKIP not in times or PROBE_STEPS not in times:
-        raise RunError(f"--minutes: the timing probe logged no step times ({sorted(times)})")
+        raise RunError(f"the timing probe of minutes logged no step times ({sorted(times)})")
     return (times[PROBE_STEPS] - times[PROBE_SKIP]) / (PROBE_STEPS - PROBE_SKIP)
 
 
 def make_plan(cfg: AblationConfig, devices: list[str]) -> dict:
     """plan.json's content: the settings with the steps per network fixed (an earlier plan's steps are kept
-    when ``--minutes`` and the other settings are the same)."""
+    when ``minutes`` and the other settings are the same)."""
     out = Path(cfg.out)
     settings = {k: v for k, v in asdict(cfg).items()
                 if k not in ("resume", "fresh", "progress", "jobs", "out", "report_only")}
-    settings = _canonical(settings)
+    settings = canonical(settings)
     work = units(cfg.studies)
     n_trainings = len(work) * cfg.seeds
-    earlier = _read_json(out / PLAN_FILE)
+    earlier = read_json(out / PLAN_FILE)
     if cfg.checkpoints:
         iterations, probe = None, None
     elif cfg.minutes is not None and earlier and earlier.get("settings") == settings:
@@ -365,7 +345,7 @@ def make_plan(cfg: AblationConfig, devices: list[str]) -> dict:
         parallel = len(devices)
         iterations = max(1, int(cfg.minutes * 60.0 * parallel / (n_trainings * seconds)))
         probe = {"seconds_per_step": round(seconds, 4), "parallel": parallel, "trainings": n_trainings}
-        log.info("--minutes %g: %.3f s per step, %d trainings on %d workers -> %d steps each", cfg.minutes, seconds,
+        log.info("minutes %g: %.3f s per step, %d trainings on %d workers -> %d steps each", cfg.minutes, seconds,
                  n_trainings, parallel, iterations)
     else:
         iterations, probe = cfg.iterations, None
@@ -385,8 +365,8 @@ def interrupted_trainings(cfg: AblationConfig, base: dict[str, Any]) -> list[str
         for net in units(cfg.studies):
             run_dir = network_dir(cfg.out, net, seed)
             key = train_key(train_config(base, net, seed, run_dir, "cpu"))
-            if (run_dir / LAST_CHECKPOINT).is_file() and _read_json(run_dir / DONE_FILE) != key \
-                    and _read_json(run_dir / STARTED_FILE) == key:
+            if (run_dir / LAST_CHECKPOINT).is_file() and read_json(run_dir / DONE_FILE) != key \
+                    and read_json(run_dir / STARTED_FILE) == key:
                 found.append(f"{net} seed {seed}")
     return found
 
@@ -417,28 +397,27 @@ def _unit_subprocess(cfg: AblationConfig, base: dict[str, Any], net: str, seed: 
 
 def run_ablation(cfg: AblationConfig) -> dict:
     """Run (or continue) the ablation ``cfg`` describes; returns the summary (also ``OUT/ablation.json``)."""
-    from hccepose.core.devices import check_device
-
-    cfg.check()
+    check_inputs(cfg)
     out = Path(cfg.out)
     if cfg.report_only:
-        plan = _read_json(out / PLAN_FILE)
+        plan = read_json(out / PLAN_FILE)
         if plan is None:
-            raise FileNotFoundError(f"--report-only: {out / PLAN_FILE} not found (no ablation was started there)")
+            raise MissingPathError(f"{out / PLAN_FILE} not found (no ablation was started there)",
+                                   field="report_only")
         return _write_summary(cfg, plan, out, {})
-    check_device(None if cfg.device == "auto" else cfg.device)
+    check_device(cfg.device)
     if cfg.fresh:
-        remove_owned(out, "ablate --fresh")
-    ensure_owned_or_new(out, MADE_BY, "ablate --out")
+        remove_owned(out, "ablate (fresh)")
+    ensure_owned_or_new(out, MADE_BY, "ablate output folder")
     mark_owned(out, MADE_BY)
     devices = worker_devices(cfg)
     plan = make_plan(cfg, devices)
     base = plan["base"]
     stopped = interrupted_trainings(cfg, base)
     if stopped and not cfg.resume:
-        raise ValueError(f"--out {out}: {len(stopped)} training run(s) stopped before they finished "
-                         f"({', '.join(stopped[:4])}{', ...' if len(stopped) > 4 else ''}); give --resume to "
-                         f"continue them, or --fresh to start over")
+        raise ConfigError(f"{out}: {len(stopped)} training run(s) stopped before they finished "
+                          f"({', '.join(stopped[:4])}{', ...' if len(stopped) > 4 else ''}); set resume to "
+                          f"continue them, or fresh to start over", field="resume")
     atomic_write_json(out / PLAN_FILE, plan)
     work = [(net, seed, variants) for seed in seed_list(cfg) for net, variants in plan["variants"].items()]
     t0 = time.monotonic()
@@ -446,7 +425,7 @@ def run_ablation(cfg: AblationConfig) -> dict:
     if len(devices) == 1:
         for net, seed, variants in work:
             what = "the given network" if cfg.checkpoints else "train"
-            print(f"[ablate] {net} seed {seed}: {what}, then predict {', '.join(variants)}", flush=True)
+            log.info("%s seed %d: %s, then predict %s", net, seed, what, ", ".join(variants))
             try:
                 results.append(run_unit(cfg, base, net, seed, variants, devices[0]))
             except (ValueError, OSError, RuntimeError) as exc:  # logged and recorded; the other units go on
@@ -464,7 +443,7 @@ def run_ablation(cfg: AblationConfig) -> dict:
                     net, seed, variants = jobs.get_nowait()
                 except queue.Empty:
                     return
-                print(f"[ablate] {net} seed {seed} on {device}", flush=True)
+                log.info("%s seed %d on %s", net, seed, device)
                 r = _unit_subprocess(cfg, base, net, seed, variants, device)
                 if r.get("status") != "done":
                     log.error("%s seed %d failed: %s", net, seed, r.get("error"))

@@ -17,7 +17,7 @@ import numpy as np
 
 from hccepose.ablate import stats
 from hccepose.ablate.arms import NOT_RUN, PAPER_METRIC, Arm, paper_comparisons, study_arms
-from hccepose.ablate.runner import AblationConfig, prediction_dir, seed_list
+from hccepose.ablate.layout import prediction_dir, seed_list
 from hccepose.ablate.scoring import METRICS
 from hccepose.core.io import atomic_write_text
 
@@ -47,8 +47,9 @@ def _matrix(instances: dict[int, dict], seeds: list[int], metric: str) -> np.nda
     return np.array([instances[s][metric] for s in seeds], dtype=np.float64)
 
 
-def summarise_ablation(cfg: AblationConfig, plan: dict, replicates: int = stats.REPLICATES) -> dict:
-    """The content of ablation.json (see the module docstring)."""
+def summarise_ablation(cfg, plan: dict, replicates: int = stats.REPLICATES) -> dict:  # noqa: ANN001
+    """The content of ablation.json (see the module docstring); ``cfg`` is the run's ``AblationConfig`` (its
+    ``out``, ``studies``, ``first_seed`` and ``seeds`` are read)."""
     seeds = seed_list(cfg)
     studies: dict[str, Any] = {}
     missing: list[str] = []
