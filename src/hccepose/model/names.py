@@ -13,8 +13,8 @@ WEIGHTINGS = ("h0", "h1", "h3")
 CODE_MASKS = ("predicted", "gt")
 #: how :class:`hccepose.model.shared.SharedCodeNetwork` tells its objects apart
 CONDITIONINGS = ("heads", "film")
-#: chosen on the validation split of benchmarks/shared_network.py's four-object dataset (README): after 150 shared
-#: steps FiLM reached mean AR 0.033 / ADD(-S) 0.026 there, per-object heads 0.010 / 0.008
+#: chosen on the validation split of benchmarks/shared_network.py's four-object dataset, where FiLM scored above
+#: per-object heads after 150 and after 1,200 shared steps (benchmarks/RESULTS.md)
 DEFAULT_CONDITIONING = "film"
 
 __all__ = ["CODE_MASKS", "CONDITIONINGS", "DEFAULT_CONDITIONING", "PRESET_NAMES", "WEIGHTINGS"]

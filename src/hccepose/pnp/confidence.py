@@ -15,9 +15,8 @@ extent (twice their RMS distance from their centroid, a stand-in for the diamete
   object-space least-squares covariance sigma^2 (J^T J)^-1 at the pose): how loosely the points hold the pose;
 - m, how far the pose is from the robust fit of all its scored points (:func:`refit_displacement`): a pose that
   a fit on a subset of the evidence left biased (a tight inlier set, a hypothesis never refined) moves, a pose
-  at the robust optimum does not. On ``benchmarks/pnp.py``'s validation seeds (2, 3) this lifted the ROC AUC
-  over all our methods from 0.911 / 0.918 to 0.996 / 0.995: the first round's inlier fits miss by 0.1-0.3 d and
-  their robust refit moves them by about that much.
+  at the robust optimum does not. Fits on a tight inlier set miss by 0.1-0.3 d and their robust refit moves
+  them by about that much, so m separates them from the right poses (benchmarks/RESULTS.md, PnP).
 
 ``confidence`` is in [0, 1].
 
@@ -38,12 +37,13 @@ from hccepose.pnp.refine import _object_space_normal_equations, cauchy_weights, 
 CONF_TOLERANCE = 0.15
 
 #: The pose's expected displacement (over the points' extent) at which the confidence halves (chosen on the
-#: demo networks' val splits with benchmarks/pnp_on_demo.py: ROC AUC 0.80 there against 0.77 without the factor).
+#: demo networks' val splits with benchmarks/pnp_on_demo.py; benchmarks/RESULTS.md).
 POSE_SPREAD = 0.05
 
 #: The robust refit of :func:`refit_displacement`: at most this many scored points (an even stride), this many
-#: Levenberg-Marquardt steps, stopping when a step lowers the cost by less than ``REFIT_TOL`` of it (0.5 ms at
-#: 4k pixels; two rounds or 2,048 points did not separate better on the validation seeds).
+#: Levenberg-Marquardt steps, stopping when a step lowers the cost by less than ``REFIT_TOL`` of it: the
+#: smallest refit that separated right from wrong poses on benchmarks/pnp.py's validation seeds (2, 3), at a
+#: small share of a solve's time (benchmarks/RESULTS.md).
 REFIT_POINTS = 1024
 REFIT_STEPS = 5
 REFIT_TOL = 1e-4

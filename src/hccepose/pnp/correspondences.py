@@ -33,8 +33,8 @@ MAX_INTERIOR = 128
 
 
 #: d_bar is estimated from at most this many query points (all points are in the tree); the mean over a
-#: random subset of 512 has a relative standard error of about 3 %, and n only sets the spacing of a (1024 queries
-#: cost 0.4 ms more per solve at 4k pixels).
+#: random subset of 512 has a relative standard error of about 3 %, and n only sets the spacing of a (more
+#: queries cost time and change little; benchmarks/RESULTS.md).
 DBAR_QUERIES = 512
 
 

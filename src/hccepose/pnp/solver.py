@@ -63,8 +63,8 @@ BATCH = 30
 #: marginalised score ranks hypotheses on every other one of them (the second round takes all points).
 SUBSET_POINTS = 2048
 
-#: The refinements' Levenberg-Marquardt stops when a step lowers the cost by less than this share (1e-6 moved
-#: the benchmark's poses by under 0.001 degrees and 0.001 mm against this, and took 9 % longer).
+#: The refinements' Levenberg-Marquardt stops when a step lowers the cost by less than this share: a tighter
+#: tolerance moves the poses by far less than their error and costs time (benchmarks/RESULTS.md, PnP).
 REFINE_TOL = 1e-4
 
 #: Levenberg-Marquardt steps of the robust refinement's second round (on all points, from near the optimum).
@@ -72,7 +72,7 @@ ROUND2_STEPS = 2
 
 #: Below this confidence a pose is returned with success=False. Chosen on the demo networks' val splits (GT-box
 #: maps of seeds 0-2, benchmarks/pnp_on_demo.py --split val): the largest level that keeps 99 % of the right poses
-#: (ADD(-S) < 0.1 d); the rule gave 0.01 before the confidence had its refit term. Random points give 0.000.
+#: (ADD(-S) < 0.1 d; benchmarks/RESULTS.md). Random points give 0.000.
 MIN_CONFIDENCE = 0.005
 
 

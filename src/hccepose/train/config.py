@@ -179,7 +179,8 @@ class TrainConfig:
 #: levels that a few thousand steps learn, batch 32, a warmed-up cosine from lr 6e-3, the code loss on the GT
 #: mask, the colour chain on half the crops, one data-loading worker beside the training process (with
 #: ``threads`` auto the training then takes the other cores: on a busy machine this holds up far better than
-#: loading in the training process, benchmarks/train_under_load.py), a fixed 4,800 steps (README: how long).
+#: loading in the training process, benchmarks/train_under_load.py), a fixed 4,800 steps (docs/benchmarks.md:
+#: how long they take).
 RECIPES: dict[str, dict[str, Any]] = {
     "paper": {},
     "cpu": {"preset": "lite", "levels": 4, "batch_size": 32, "lr": 6e-3, "lr_schedule": "cosine", "warmup": 0.02,
