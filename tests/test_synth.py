@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -331,7 +332,7 @@ def test_same_seed_same_bytes_any_workers_other_seed_differs(models, tmp_path):
 
 
 def test_missing_object_id_names_the_folder(models, tmp_path):
-    with pytest.raises(ValueError, match=r"--obj-ids.*\[2\].*models"):
+    with pytest.raises(ValueError, match=r"obj_ids.*\[2\].*models"):
         generate_split(_cfg(models, tmp_path / "x", obj_ids=(1, 2)))
 
 
@@ -364,7 +365,7 @@ def test_existing_split_needs_overwrite_and_impossible_cameras_fail_clearly(mode
                max_layout_tries=2, layout=LayoutParams(object_fraction=(80.0, 90.0)))
     with pytest.raises(SynthError, match="no camera saw"):
         generate_split(cfg)
-    cfg.scenes, cfg.workers = 2, 2  # a worker's error reaches the caller
+    cfg = replace(cfg, scenes=2, workers=2)  # a worker's error reaches the caller
     with pytest.raises(SynthError, match="no camera saw"):
         generate_split(cfg)
 
