@@ -5,6 +5,7 @@ rebuilds, and the same seed gives the same scores."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 from hccepose.bop import Detection
 from hccepose.demo import DemoConfig, median_image_ms, run_demo
@@ -56,7 +57,7 @@ def test_demo_runs_without_the_oracle_and_caches(tmp_path):
     assert second["synth"]["cached"] is True and second["training"]["cached"] is True
     assert second["detector_training"]["cached"] is True
     assert (out / "run" / "last.pt").stat().st_mtime == mtime
-    cfg.fresh = True
+    cfg = replace(cfg, fresh=True)
     third = run_demo(cfg)
     assert third["synth"]["cached"] is False and third["training"]["cached"] is False
     # the same seed, rebuilt from nothing: the same losses, poses and scores to the last digit (timings aside)

@@ -6,7 +6,7 @@ ground truth at prediction time.
 2. ``detector train``: our 2D detector (:mod:`hccepose.detect`, the ``cpu`` preset) on train_pbr, in
    ``OUT/detector``;
 3. ``train``: the CPU recipe's pose network on train_pbr (validated on ``val``), in ``OUT/run``;
-4. the detector on the scored split (``test``; ``--score-split val`` to choose settings without touching it)
+4. the detector on the scored split (``test``; ``score_split="val"`` to choose settings without touching it)
    -> ``OUT/detections/SPLIT.json`` and its COCO box AP;
 5. ``predict`` from those detections (``OUT/predictions``) and, for comparison, from GT boxes (the oracle,
    ``OUT/predictions_oracle``), and from the detections with the depth images (RGB-D, ``OUT/predictions_rgbd``);
@@ -14,9 +14,9 @@ ground truth at prediction time.
    ``AP50`` / ``AP75``, the oracle's scores under ``oracle_gt_boxes``, the RGB-D ones under ``rgbd``) and the
    HTML report in ``OUT/report/index.html``.
 Both trainings run a fixed number of steps with a fixed thread count, so a seed gives the same scores on any
-load (``--minutes`` adds a time budget, ``--threads auto`` the thread governor: both faster on a busy machine,
+load (``minutes`` adds a time budget, ``threads="auto"`` the thread governor: both faster on a busy machine,
 neither repeatable). The dataset and the trained networks are cached (keyed by the settings that made them);
-``--fresh`` rebuilds.
+``fresh`` rebuilds.
 """
 
 from __future__ import annotations
@@ -28,9 +28,15 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from hccepose.config import setting, validate
 from hccepose.core.devices import check_device
+from hccepose.core.errors import ConfigError
 from hccepose.core.io import atomic_write_json, ensure_owned_or_new, mark_owned, remove_owned
+from hccepose.core.threads import parse_threads
 from hccepose.model.checkpoint_files import LAST_CHECKPOINT
+from hccepose.synth.generate import MAX_IMAGE_SIDE
+from hccepose.synth.objects import BUILTIN_OBJECTS, DEFAULT_OBJECT
+from hccepose.synth.scene import PLACEMENTS
 
 log = logging.getLogger(__name__)
 
@@ -38,67 +44,60 @@ log = logging.getLogger(__name__)
 SCORE_SPLITS = ("test", "val")
 
 
-@dataclass
+@dataclass(frozen=True)
 class DemoConfig:
-    out: str = "hccepose-demo"
-    object: str | None = None  # built-in object name; None: the default asymmetric one
-    iterations: int = 4000  # pose training steps (the cpu recipe's network)
-    detector_iterations: int = 1000  # detector training steps (its cpu preset)
-    detector_flip: bool = True  # the detector also sees each image mirrored (Detector's flip)
-    minutes: float | None = None  # an optional time budget for the pose training (stops at the earlier end)
-    train_scenes: int = 40
-    val_scenes: int = 4
-    test_scenes: int = 8  # 4 scenes leave the scores to a few layouts (two 4-scene splits: ADD(-S) 0.37 and 0.42)
-    images_per_scene: int = 15
-    test_images_per_scene: int = 10  # also the validation split's
-    width: int = 640
-    height: int = 480
-    train_distractors: int = 3  # other objects in each scene (occluders)
-    test_distractors: int = 5  # also the validation split's
-    placement: str = "resting"  # objects at rest on the table, as physics drops them (synth --placement)
+    """Every setting of one demo run. The dataset sizes' defaults fit the 25-minute target."""
+
+    out: str = setting("hccepose-demo", help="output folder")
+    object: str | None = setting(None, help="built-in object name (default: the asymmetric demo object)",
+                                 choices=tuple(BUILTIN_OBJECTS))
+    iterations: int = setting(4000, help="pose training steps (the cpu recipe's network)", min=1)
+    detector_iterations: int = setting(1000, help="detector training steps (its cpu preset)", min=1)
+    detector_flip: bool = setting(True, help="detect on each image and on its mirror (the Detector's flip); "
+                                             "without it half the detector time, lower AP")
+    minutes: float | None = setting(None, help="also a time budget for the pose training (stops at the earlier "
+                                               "end; the scores then depend on the machine's speed)", above=0)
+    train_scenes: int = setting(40, help="scenes of the training split", min=1)
+    val_scenes: int = setting(4, help="scenes of the validation split", min=1)
+    # 8 test scenes: with 4 the scores depend on a few layouts (benchmarks/RESULTS.md, demo)
+    test_scenes: int = setting(8, help="scenes of the test split", min=1)
+    images_per_scene: int = setting(15, help="images per training scene", min=1)
+    test_images_per_scene: int = setting(10, help="images per test (and validation) scene", min=1)
+    width: int = setting(640, help="image width (pixels)", min=32, max=MAX_IMAGE_SIDE)
+    height: int = setting(480, help="image height (pixels)", min=32, max=MAX_IMAGE_SIDE)
+    train_distractors: int = setting(3, help="other objects (occluders) in each training scene", min=0)
+    test_distractors: int = setting(5, help="other objects in each test (and validation) scene", min=0)
+    placement: str = setting("resting", help="objects at rest on the table, as physics drops them, or mixed "
+                                             "(synth's placement)", choices=PLACEMENTS)
     # training: config.RECIPES["cpu"] (the lite network, 4 levels, batch 32, a warmed-up cosine from lr 6e-3, the
     # code loss on the GT mask, the colour chain on half the crops) for ``iterations`` steps
-    batch_size: int = 32
-    workers: int = 2  # synthesis processes
-    loader_workers: int = 0  # data loading in the training process: on 2 cores a loader process beside the
-    # network's two threads slows both (1-minute runs: 436 steps with 1 worker, 516 with none)
-    score_split: str = "test"
-    seed: int = 0
-    threads: str = "2"  # CPU threads of both trainings and predict: a fixed count repeats to the bit; auto is
-    # faster on a busy machine (core.threads), but a thread count that changes changes the rounding
-    device: str = "cpu"
-    fresh: bool = False
-    progress: bool = True
+    batch_size: int = setting(32, help="pose training batch size", min=1)
+    workers: int = setting(2, help="processes for synthesis", min=0)
+    # data loading in the training process: on 2 cores a loader process beside the network's two threads slows
+    # both (benchmarks/RESULTS.md, demo)
+    loader_workers: int = setting(0, help="data-loading processes while training (0: in the training process)",
+                                  min=0)
+    score_split: str = setting("test", help="the split predicted and scored: test (held out, scored once) or val "
+                                            "(to choose settings)", choices=SCORE_SPLITS)
+    seed: int = setting(0, help="random seed")
+    # a fixed count repeats to the bit; auto is faster on a busy machine (core.threads), but a thread count that
+    # changes changes the rounding
+    threads: str = setting("2", help="CPU threads of training and predict: a fixed count (repeatable to the bit) or "
+                                     "auto (the faster of torch's count and one, measured while running; not "
+                                     "repeatable)")
+    device: str = setting("cpu", help="cpu or cuda")
+    fresh: bool = setting(False, help="remove the output folder first (only a folder an earlier demo made) and "
+                                      "rebuild everything")
+    progress: bool = setting(True, help="progress bars")
 
-    def check(self) -> None:
-        """Every setting, before anything is written (ValueError naming the flag)."""
-        import math
-
-        from hccepose.core.threads import parse_threads
-        from hccepose.synth.generate import MAX_IMAGE_SIDE
-        from hccepose.synth.objects import BUILTIN_OBJECTS
-
-        parse_threads(self.threads)  # ValueError naming --threads
-        if self.minutes is not None and not (isinstance(self.minutes, (int, float)) and math.isfinite(self.minutes)
-                                             and self.minutes > 0):
-            raise ValueError(f"--minutes must be a number > 0, got {self.minutes!r}")
-        for name in ("iterations", "detector_iterations", "train_scenes", "val_scenes", "test_scenes",
-                     "images_per_scene", "test_images_per_scene", "batch_size"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"--{name.replace('_', '-')} must be an integer >= 1, got {value!r}")
-        for name in ("workers", "loader_workers"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
-        for name in ("width", "height"):
-            value = getattr(self, name)
-            if not 32 <= value <= MAX_IMAGE_SIDE:
-                raise ValueError(f"--{name} must be between 32 and {MAX_IMAGE_SIDE} pixels, got {value}")
-        if self.object is not None and self.object not in BUILTIN_OBJECTS:
-            raise ValueError(f"--object: unknown built-in object {self.object!r}; choose from "
-                             f"{', '.join(BUILTIN_OBJECTS)}")
-        if self.score_split not in SCORE_SPLITS:
-            raise ValueError(f"--score-split must be one of {', '.join(SCORE_SPLITS)}, got {self.score_split!r}")
+    def __post_init__(self) -> None:
+        """The fields' own limits (:func:`validate`); the thread count's form (ConfigError naming it)."""
+        validate(self)
+        try:
+            parse_threads(self.threads)
+        except ValueError:
+            raise ConfigError(f"must be 'auto' or a positive integer, got {self.threads!r}",
+                              field="threads") from None
 
 
 #: the command name in the marker of the demo's output folder (core.io.OWNED_MARKER)
@@ -106,8 +105,6 @@ MADE_BY = "hccepose demo"
 
 
 def default_object() -> str:
-    from hccepose.synth.objects import DEFAULT_OBJECT
-
     return DEFAULT_OBJECT
 
 
@@ -168,7 +165,7 @@ def _reuse_or_train(run_dir: Path, key: dict, product: str, train_fn) -> dict:  
 
 def train_network(cfg: DemoConfig, dataset: Path, run_dir: Path) -> dict:
     """The CPU recipe on the train split for ``cfg.iterations`` steps, validated on ``val``."""
-    from hccepose.config import TrainConfig, recipe
+    from hccepose.train.config import TrainConfig, recipe
     from hccepose.train.loop import train
 
     settings = {**recipe("cpu"), "batch_size": cfg.batch_size, "iterations": cfg.iterations, "minutes": cfg.minutes,
@@ -184,7 +181,8 @@ def train_box_detector(cfg: DemoConfig, dataset: Path, run_dir: Path) -> dict:
     """The detector's cpu preset on the train split for ``cfg.detector_iterations`` steps."""
     from hccepose.core.threads import parse_threads
     from hccepose.detect.checkpoint import CHECKPOINT_NAME
-    from hccepose.train.detector import DetectorTrainConfig, train_detector
+    from hccepose.train.config import DetectorTrainConfig
+    from hccepose.train.detector import train_detector
 
     threads = parse_threads(cfg.threads)
     det_cfg = DetectorTrainConfig(dataset=str(dataset), out=str(run_dir), preset="cpu",
@@ -226,12 +224,11 @@ def run_demo(cfg: DemoConfig) -> dict:
     from hccepose.inference.predict import predict_split
     from hccepose.report.page import write_report
 
-    cfg.check()
     check_device(cfg.device)
     out = Path(cfg.out)
     if cfg.fresh:
-        remove_owned(out, "demo --fresh")  # only a folder an earlier demo made
-    ensure_owned_or_new(out, MADE_BY, "demo --out")
+        remove_owned(out, "demo (fresh)")  # only a folder an earlier demo made
+    ensure_owned_or_new(out, MADE_BY, "demo output folder")
     mark_owned(out, MADE_BY)
     obj = cfg.object or default_object()
     dataset, det_dir, run_dir = out / "dataset", out / "detector", out / "run"
