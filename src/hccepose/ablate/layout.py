@@ -28,14 +28,18 @@ class Seeds(Protocol):
 
 
 def network_dir(out: str | Path, net: str, seed: int) -> Path:
+    """The training run of network ``net`` with ``seed``: ``OUT/networks/NET/seedK``."""
     return Path(out) / "networks" / net / f"seed{seed}"
 
 
 def prediction_dir(out: str | Path, net: str, variant: str, seed: int) -> Path:
+    """The prediction and scores of one inference variant on one trained network: ``OUT/predictions/NET/VARIANT/
+    seedK``."""
     return Path(out) / "predictions" / net / variant / f"seed{seed}"
 
 
 def seed_list(cfg: Seeds) -> list[int]:
+    """The training seeds, in order: ``first_seed`` .. ``first_seed + seeds - 1``."""
     return list(range(cfg.first_seed, cfg.first_seed + cfg.seeds))
 
 
