@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hccepose.bop import BopDataset, PoseResult, write_results_csv
+from hccepose.bop import BopDataset, PoseResult, save_results_csv
 from hccepose.core.geometry import rotation_about_axis
 from hccepose.evaluate.api import evaluate_results
 from hccepose.synth import SynthConfig, generate_split
@@ -47,7 +47,7 @@ def main() -> None:
                                           gt.t + rng.normal(0, 5, 3), 0.1))
     results = results[: args.estimates]
     csv = root / "bench_evalspeed-test.csv"
-    write_results_csv(csv, results)
+    save_results_csv(csv, results)
     timings = {}
     for vsd in (False, True):
         start = time.perf_counter()

@@ -28,15 +28,15 @@ from hccepose.bop import (
     GTInstance,
     TestTarget,
     mask_to_rle,
+    save_camera_json,
+    save_scene_camera,
+    save_scene_gt,
+    save_scene_gt_info,
     save_test_targets,
-    write_camera_json,
-    write_scene_camera,
-    write_scene_gt,
-    write_scene_gt_info,
 )
-from hccepose.bop.coco_gt import COCO_IGNORE_BELOW, CocoAnnotation, CocoImage, SceneGtCoco, write_scene_gt_coco
+from hccepose.bop.coco_gt import COCO_IGNORE_BELOW, CocoAnnotation, CocoImage, SceneGtCoco, save_scene_gt_coco
 from hccepose.bop.dataset import image_filename, mask_filename
-from hccepose.bop.models_dir import write_models_dir
+from hccepose.bop.models_dir import save_models_dir
 from hccepose.bop.targets import ImageTarget, save_image_targets
 from hccepose.mesh import Mesh
 
@@ -231,11 +231,11 @@ def _write_scene(spec: DatasetSpec, split: SplitSpec, scene: int | str, folder: 
                     coco.annotations.setdefault(im_id, []).append(CocoAnnotation(
                         id=len(coco.annotations) * 10 + gt_id, image_id=im_id, category_id=x.obj_id, bbox=box,
                         area=float(v.sum()), ignore=i.visib_fract < COCO_IGNORE_BELOW, segmentation=mask_to_rle(v)))
-        write_scene_camera(folder / f"scene_camera{sfx}.json", cameras)
+        save_scene_camera(folder / f"scene_camera{sfx}.json", cameras)
         if split.gt:
-            write_scene_gt(folder / f"scene_gt{sfx}.json", gts)
-            write_scene_gt_info(folder / f"scene_gt_info{sfx}.json", infos)
-            write_scene_gt_coco(folder / f"scene_gt_coco{sfx}.json", coco)
+            save_scene_gt(folder / f"scene_gt{sfx}.json", gts)
+            save_scene_gt_info(folder / f"scene_gt_info{sfx}.json", infos)
+            save_scene_gt_coco(folder / f"scene_gt_coco{sfx}.json", coco)
     return found
 
 
@@ -259,13 +259,13 @@ def write_layout(root: str | Path, name: str) -> Path:
     spec = DATASETS[name]
     root = Path(root) / name
     mesh = _box_mesh()
-    write_models_dir(root / spec.models_dir, {i: mesh for i in spec.obj_ids})
-    write_models_dir(root / "models_eval", {i: mesh for i in spec.obj_ids})
+    save_models_dir(root / spec.models_dir, {i: mesh for i in spec.obj_ids})
+    save_models_dir(root / "models_eval", {i: mesh for i in spec.obj_ids})
     first = next(c for sp in spec.splits for s in sp.scenes for c in sp.scene_cams(s))
     for cam_file in spec.camera_files:
         w, h = first.size
         K = np.array([[float(w), 0.0, w / 2 - 0.5], [0.0, float(w), h / 2 - 0.5], [0.0, 0.0, 1.0]])
-        write_camera_json(root / cam_file, CameraInfo(K=K, depth_scale=spec.splits[0].depth_scale, width=w, height=h))
+        save_camera_json(root / cam_file, CameraInfo(K=K, depth_scale=spec.splits[0].depth_scale, width=w, height=h))
     targets19: list[TestTarget] = []
     targets24: list[ImageTarget] = []
     for split in spec.splits:

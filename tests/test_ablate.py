@@ -137,7 +137,7 @@ def test_the_networks_configs_differ_in_exactly_one_setting(dataset, tmp_path):
 
 def test_strategy_variants_share_the_network_and_differ_in_one_setting(dataset, tmp_path):
     from hccepose.ablate import runner
-    from hccepose.bop import read_results_csv
+    from hccepose.bop import load_results_csv
     from hccepose.inference.estimator import Estimator
     from hccepose.inference.predict import predict_split
 
@@ -154,8 +154,8 @@ def test_strategy_variants_share_the_network_and_differ_in_one_setting(dataset, 
     ckpt = out / "networks" / "hcce-h3" / "seed0" / "last.pt"
     fresh = predict_split(dataset, "test", [ckpt], tmp_path / "fresh", gt_boxes=True, threads="1", save_coords=False,
                           estimator=Estimator.from_checkpoints([ckpt], threshold_output_px=3.0), progress=False)
-    ours = read_results_csv(pred / "thr3" / "seed0" / "predictions" / fresh.results_csv.name)
-    theirs = read_results_csv(fresh.results_csv)
+    ours = load_results_csv(pred / "thr3" / "seed0" / "predictions" / fresh.results_csv.name)
+    theirs = load_results_csv(fresh.results_csv)
     assert [(r.R.tolist(), r.t.tolist()) for r in ours] == [(r.R.tolist(), r.t.tolist()) for r in theirs]
     # the same study on a given network: the trained one gives the trained run's scores
     given = runner.run_ablation(_cfg(dataset, tmp_path / "given", studies="strategy", checkpoints=(str(ckpt),)))

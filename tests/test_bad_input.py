@@ -27,15 +27,15 @@ from hccepose.bop import (
     PoseResult,
     load_detections,
     load_models_info,
+    load_results_csv,
     load_scene_camera,
     load_scene_gt,
     load_scene_gt_info,
     load_test_targets,
-    read_results_csv,
     results_filename,
-    write_results_csv,
+    save_results_csv,
 )
-from hccepose.bop.models_dir import write_models_dir
+from hccepose.bop.models_dir import save_models_dir
 from hccepose.core.io import OWNED_MARKER, atomic_write_text, check_complete, mark_owned, prepare_output_folder
 from hccepose.mesh import Mesh, save_mesh
 
@@ -52,7 +52,7 @@ def base(tmp_path_factory) -> Path:
     split = BopDataset(ds).split("test")
     results = [PoseResult(0, im, g.obj_id, 1.0, g.R, g.t, 0.1) for im in split.scene(0).image_ids
                for g in split.scene(0).gt(im)]
-    write_results_csv(root / results_filename("m", "ds", "test"), results)
+    save_results_csv(root / results_filename("m", "ds", "test"), results)
     (root / "junk.bin").write_bytes(b"\x80\x04not a pickle at all" * 10)
     (root / "junk.yaml").write_text("{ this: is: not yaml ]")
     (root / "hello.ply").write_text("hello, not a mesh\n")
@@ -546,8 +546,8 @@ def test_demo_removes_only_owned_folders(tmp_path):
 
 
 def test_models_dir_marker_replaces_its_own_files(tmp_path):
-    write_models_dir(tmp_path / "models", {3: coloured_box()})
-    write_models_dir(tmp_path / "models", {4: coloured_box()})
+    save_models_dir(tmp_path / "models", {3: coloured_box()})
+    save_models_dir(tmp_path / "models", {4: coloured_box()})
     names = sorted(p.name for p in (tmp_path / "models").iterdir())
     assert names == [OWNED_MARKER, "models_info.json", "obj_000004.ply"]
 
@@ -690,7 +690,7 @@ def test_fuzz_results_csv(rows, header):
         path = Path(d) / "m_ds-test.csv"
         path.write_text(text, encoding="utf-8")
         try:
-            results = read_results_csv(path)
+            results = load_results_csv(path)
         except (BopFormatError, ValueError):
             return
     for r in results:  # what parses is valid
@@ -699,9 +699,9 @@ def test_fuzz_results_csv(rows, header):
 
 def test_fuzz_helpers_accept_valid_files(tmp_path):
     """The fuzz oracles are not vacuous: valid files parse."""
-    from hccepose.bop import write_scene_gt
+    from hccepose.bop import save_scene_gt
 
-    write_scene_gt(tmp_path / "gt.json", {0: [GTInstance(1, np.eye(3), np.zeros(3))]})
+    save_scene_gt(tmp_path / "gt.json", {0: [GTInstance(1, np.eye(3), np.zeros(3))]})
     assert load_scene_gt(tmp_path / "gt.json")[0][0].obj_id == 1
 
 

@@ -25,6 +25,7 @@ from hccepose.bop import (
     load_camera_json,
     load_detections,
     load_models_info,
+    load_results_csv,
     load_scene_camera,
     load_scene_gt,
     load_scene_gt_info,
@@ -33,21 +34,20 @@ from hccepose.bop import (
     parse_results_filename,
     read_depth,
     read_mask,
-    read_results_csv,
     read_rgb,
     results_filename,
     rle_to_mask,
+    save_camera_json,
     save_detections,
     save_models_info,
+    save_results_csv,
+    save_scene_camera,
+    save_scene_gt,
+    save_scene_gt_info,
     save_test_targets,
-    write_camera_json,
     write_depth,
     write_mask,
-    write_results_csv,
     write_rgb,
-    write_scene_camera,
-    write_scene_gt,
-    write_scene_gt_info,
 )
 
 
@@ -106,7 +106,7 @@ def test_models_info_errors(tmp_path: Path) -> None:
 def test_camera_json_round_trip(tmp_path: Path) -> None:
     cam = CameraInfo(K=[[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]], depth_scale=0.1,
                      width=640, height=480)
-    write_camera_json(tmp_path / "camera.json", cam)
+    save_camera_json(tmp_path / "camera.json", cam)
     raw = json.loads((tmp_path / "camera.json").read_text())
     assert raw == {"cx": 325.2611, "cy": 242.04899, "depth_scale": 0.1, "fx": 572.4114, "fy": 573.57043,
                    "height": 480, "width": 640}
@@ -118,15 +118,15 @@ def test_scene_camera_gt_gt_info_round_trip(tmp_path: Path) -> None:
     K = np.array([[600.5, 0, 320.25], [0, 601.125, 240.75], [0, 0, 1]])
     cams = {
         0: CameraInfo(K, depth_scale=0.1),
-        7: CameraInfo(np.diag([1.5, 1.5, 1.0]) @ K, depth_scale=1.0, R_w2c=_rot(1), t_w2c=[1.5, -2.25, 1000.0 / 3], width=1280,
-                      height=960),
+        7: CameraInfo(np.diag([1.5, 1.5, 1.0]) @ K, depth_scale=1.0, R_w2c=_rot(1), t_w2c=[1.5, -2.25, 1000.0 / 3],
+                      width=1280, height=960),
     }
     gts = {0: [GTInstance(1, _rot(2), [10.1, -20.2, 800.3]), GTInstance(5, _rot(3), [0.0, 0.0, 1e3 / 7])],
            7: []}
     infos = {0: [_gt_info(rng, 0.75), _gt_info(rng, 1 / 3)], 7: []}
-    write_scene_camera(tmp_path / "scene_camera.json", cams)
-    write_scene_gt(tmp_path / "scene_gt.json", gts)
-    write_scene_gt_info(tmp_path / "scene_gt_info.json", infos)
+    save_scene_camera(tmp_path / "scene_camera.json", cams)
+    save_scene_gt(tmp_path / "scene_gt.json", gts)
+    save_scene_gt_info(tmp_path / "scene_gt_info.json", infos)
     raw = json.loads((tmp_path / "scene_gt.json").read_text())
     assert list(raw) == ["0", "7"] and len(raw["0"][0]["cam_R_m2c"]) == 9
     assert raw["0"][0]["cam_R_m2c"][:3] == list(gts[0][0].R[0])  # row-major
@@ -164,7 +164,7 @@ def test_scene_gt_errors(tmp_path: Path) -> None:
     with pytest.raises(BopFormatError, match="scene_gt.json: not valid JSON"):
         load_scene_gt(path)
     with pytest.raises(BopFormatError, match=r"image 0, instance 0: field 'cam_t_m2c' contains NaN"):
-        write_scene_gt(tmp_path / "out.json", {0: [GTInstance(1, np.eye(3), [0.0, np.nan, 1.0])]})
+        save_scene_gt(tmp_path / "out.json", {0: [GTInstance(1, np.eye(3), [0.0, np.nan, 1.0])]})
 
 
 def test_test_targets_round_trip(tmp_path: Path) -> None:
@@ -188,13 +188,13 @@ def _results() -> list[PoseResult]:
 
 def test_results_csv_round_trip(tmp_path: Path) -> None:
     path = tmp_path / results_filename("hccepose", "lmo", "test")
-    write_results_csv(path, _results())
+    save_results_csv(path, _results())
     lines = path.read_text().splitlines()
     assert lines[0] == "scene_id,im_id,obj_id,score,R,t,time"
     fields = lines[1].split(",")
     assert len(fields) == 7 and len(fields[4].split(" ")) == 9 and len(fields[5].split(" ")) == 3
     assert float(fields[4].split(" ")[1]) == _results()[0].R[0, 1]  # row-major
-    assert read_results_csv(path) == _results()
+    assert load_results_csv(path) == _results()
 
 
 def _csv(tmp_path: Path, rows: list[str]) -> Path:
@@ -223,26 +223,26 @@ _I = "1 0 0 0 1 0 0 0 1"
 def test_results_csv_rejections(tmp_path: Path, rows: list[str], message: str) -> None:
     path = _csv(tmp_path, rows)
     with pytest.raises(BopFormatError, match=message) as info:
-        read_results_csv(path)
+        load_results_csv(path)
     assert str(path) in str(info.value)
 
 
 def test_results_csv_accepts_same_time_and_rejects_bad_header(tmp_path: Path) -> None:
     path = _csv(tmp_path, [f"1,3,5,0.9,{_I},0 0 500,0.1", f"1,3,6,0.8,{_I},0 0 400,0.1", f"1,4,6,0.8,{_I},0 0 4,-1"])
-    assert [r.time for r in read_results_csv(path)] == [0.1, 0.1, -1.0]
+    assert [r.time for r in load_results_csv(path)] == [0.1, 0.1, -1.0]
     path.write_text("scene_id,im_id,obj_id,score,R,t\n")
     with pytest.raises(BopFormatError, match="line 1: header must be"):
-        read_results_csv(path)
+        load_results_csv(path)
 
 
 def test_results_csv_write_rejects(tmp_path: Path) -> None:
     bad = PoseResult(1, 3, 5, 0.9, np.eye(3), [0.0, np.nan, 500.0], 0.1)
     with pytest.raises(BopFormatError, match=r"result 0 .*field 't' contains NaN"):
-        write_results_csv(tmp_path / "a.csv", [bad])
+        save_results_csv(tmp_path / "a.csv", [bad])
     two_times = [PoseResult(1, 3, 5, 0.9, np.eye(3), [0, 0, 1], 0.1),
                  PoseResult(1, 3, 6, 0.9, np.eye(3), [0, 0, 1], 0.2)]
     with pytest.raises(BopFormatError, match="one time per image"):
-        write_results_csv(tmp_path / "a.csv", two_times)
+        save_results_csv(tmp_path / "a.csv", two_times)
     assert not (tmp_path / "a.csv").exists()
 
 
@@ -345,16 +345,16 @@ def _make_dataset(root: Path, n_scenes: int = 3, n_images: int = 4, split: str =
     """Scenes 1..n with images 0..n_images-1, 2 instances each; visib_fract (im + gt_id) / 8."""
     rng = np.random.default_rng(5)
     K = np.array([[500.0, 0, 32.0], [0, 500.0, 24.0], [0, 0, 1]])
-    write_camera_json(root / "camera.json", CameraInfo(K, 0.1, width=64, height=48))
+    save_camera_json(root / "camera.json", CameraInfo(K, 0.1, width=64, height=48))
     save_models_info(root / "models" / "models_info.json", {1: ModelInfo(10.0, [-1, -1, -1], [2, 2, 2]),
                                                              2: ModelInfo(20.0, [-2, -2, -2], [4, 4, 4])})
     for s in range(1, n_scenes + 1):
         sdir = root / split / f"{s:06d}"
         ims = range(n_images)
-        write_scene_camera(sdir / "scene_camera.json", {i: CameraInfo(K, depth_scale=0.1) for i in ims})
-        write_scene_gt(sdir / "scene_gt.json", {i: [GTInstance(1, _rot(i), [0, 0, 500.0 + i]),
+        save_scene_camera(sdir / "scene_camera.json", {i: CameraInfo(K, depth_scale=0.1) for i in ims})
+        save_scene_gt(sdir / "scene_gt.json", {i: [GTInstance(1, _rot(i), [0, 0, 500.0 + i]),
                                                     GTInstance(2, _rot(i + 9), [5, 0, 600.0])] for i in ims})
-        write_scene_gt_info(sdir / "scene_gt_info.json",
+        save_scene_gt_info(sdir / "scene_gt_info.json",
                             {i: [_gt_info(rng, (i + g) / 8) for g in range(2)] for i in ims})
 
 
@@ -407,7 +407,7 @@ def test_scene_images(tmp_path: Path) -> None:
     rng = np.random.default_rng(7)
     sdir = tmp_path / "test_primesense" / "000004"
     K = np.eye(3)
-    write_scene_camera(sdir / "scene_camera.json", {0: CameraInfo(K, 0.1), 1: CameraInfo(K, 1.0),
+    save_scene_camera(sdir / "scene_camera.json", {0: CameraInfo(K, 0.1), 1: CameraInfo(K, 1.0),
                                                     2: CameraInfo(K, 1.0)})
     rgb0 = rng.integers(0, 256, (20, 30, 3), dtype=np.uint8)
     write_rgb(sdir / "rgb" / "000000.png", rgb0)
@@ -454,3 +454,20 @@ def test_instances_gt_info_mismatch_and_missing(tmp_path: Path) -> None:
         list(BopDataset(tmp_path).split("train_pbr").instances())
     with pytest.raises(BopFormatError, match="split folder not found"):
         BopDataset(tmp_path).split("test")
+
+
+def test_old_writer_and_reader_names_warn_and_still_work(tmp_path: Path) -> None:
+    import hccepose.bop as bop
+
+    r = PoseResult(1, 2, 3, 0.5, np.eye(3), np.array([0.0, 0.0, 500.0]), 0.25)
+    path = tmp_path / "m_ds-test.csv"
+    with pytest.warns(DeprecationWarning, match="write_results_csv is deprecated.*save_results_csv"):
+        bop.write_results_csv(path, [r])
+    with pytest.warns(DeprecationWarning, match="use load_results_csv"):
+        assert bop.read_results_csv(path) == bop.load_results_csv(path)
+    gts = {0: [GTInstance(1, np.eye(3), [0.0, 0.0, 800.0])]}
+    with pytest.warns(DeprecationWarning, match="save_scene_gt$"):
+        bop.write_scene_gt(tmp_path / "scene_gt.json", gts)
+    assert load_scene_gt(tmp_path / "scene_gt.json") == gts
+    for old in ("write_scene_gt_coco", "write_camera_json", "write_scene_camera", "write_scene_gt_info"):
+        assert getattr(bop, old).__name__ == old and getattr(bop, old).__wrapped__ is getattr(bop, "save" + old[5:])

@@ -99,7 +99,7 @@ def test_end_to_end_on_the_lmo_layout():
 
 
 def test_evaluate_results_adds_the_bop24_block(tmp_path):
-    from hccepose.bop import results_filename, write_results_csv
+    from hccepose.bop import results_filename, save_results_csv
     from hccepose.evaluate.api import evaluate_results
 
     root = shared_layout("lmo")
@@ -107,7 +107,7 @@ def test_evaluate_results_adds_the_bop24_block(tmp_path):
     results = [PoseResult(2, im, g.obj_id, 1.0 - 0.1 * k, g.R, g.t + [1.0 * (g.obj_id == 12), 0, 0], 0.5)
                for im in (0, 3) for k, g in enumerate(scene.gt(im))]
     csv = tmp_path / results_filename("m", "lmo", "test")
-    write_results_csv(csv, results)
+    save_results_csv(csv, results)
     scores = evaluate_results(root, "test", csv, with_vsd=False, progress=False)  # the dataset's bop24 file
     assert scores["bop24"]["mAP_MSSD"] == pytest.approx(1.0) and scores["bop19"]["AR_MSSD"] == pytest.approx(1.0)
     # object 12 moved 1 mm: under 0.05 x its 53.9 mm diameter, and ~ 1 x 640 / 850 = 0.8 px in the image

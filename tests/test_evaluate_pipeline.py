@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from hccepose.bop import BopDataset, Detection, PoseResult, mask_to_rle, save_detections, write_results_csv
+from hccepose.bop import BopDataset, Detection, PoseResult, mask_to_rle, save_detections, save_results_csv
 from hccepose.cli import main as cli_main
 from hccepose.core.geometry import rotation_about_axis
 from hccepose.evaluate.api import evaluate_results
@@ -38,7 +38,7 @@ def _gt_results(root, transform=None) -> list[PoseResult]:
 
 def test_gt_poses_score_one(dataset, tmp_path):
     csv = tmp_path / "m_ds-test.csv"
-    write_results_csv(csv, _gt_results(dataset))
+    save_results_csv(csv, _gt_results(dataset))
     scores = evaluate_results(dataset, "test", csv, progress=False)
     assert scores["targets"] > 0
     assert scores["bop19"] == pytest.approx({"AR": 1.0, "AR_VSD": 1.0, "AR_MSSD": 1.0, "AR_MSPD": 1.0})
@@ -54,7 +54,7 @@ def test_gt_poses_score_one(dataset, tmp_path):
 def test_known_translation_offset(dataset, tmp_path):
     # +12 mm along the camera's z axis: MSSD = 12 mm exactly, ADD = 12 mm
     csv = tmp_path / "m_ds-test.csv"
-    write_results_csv(csv, _gt_results(dataset, lambda gt: (gt.R, gt.t + np.array([0.0, 0.0, 12.0]))))
+    save_results_csv(csv, _gt_results(dataset, lambda gt: (gt.R, gt.t + np.array([0.0, 0.0, 12.0]))))
     scores = evaluate_results(dataset, "test", csv, with_vsd=False, progress=False)
     diameters = {o: BopDataset(dataset).models_info[o].diameter for o in (1, 2)}
     for obj, block in scores["per_object"].items():
@@ -75,7 +75,7 @@ def test_symmetric_object_rotated_by_its_symmetry_is_perfect(dataset, tmp_path):
         return (gt.R @ sym, gt.t) if gt.obj_id == 2 else (gt.R, gt.t)
 
     csv = tmp_path / "m_ds-test.csv"
-    write_results_csv(csv, _gt_results(dataset, rotate))
+    save_results_csv(csv, _gt_results(dataset, rotate))
     scores = evaluate_results(dataset, "test", csv, progress=False)
     can = scores["per_object"]["2"]
     # MSSD/MSPD sample the continuous symmetry every 2 pi / 315: an off-grid angle leaves < 1 mm
@@ -97,7 +97,7 @@ def test_segmentation_ap_and_cli(dataset, tmp_path):
     segm = tmp_path / "segm.json"
     save_detections(segm, dets)
     csv = tmp_path / "m_ds-test.csv"
-    write_results_csv(csv, _gt_results(dataset))
+    save_results_csv(csv, _gt_results(dataset))
     out = tmp_path / "scores.json"
     assert cli_main(["eval", "--dataset", str(dataset), "--split", "test", "--results", str(csv),
                      "--segmentation", str(segm), "--out", str(out)]) == 0

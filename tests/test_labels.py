@@ -16,11 +16,11 @@ from hccepose.bop import (
     GTInfo,
     GTInstance,
     ModelInfo,
-    write_scene_camera,
-    write_scene_gt,
-    write_scene_gt_info,
+    save_scene_camera,
+    save_scene_gt,
+    save_scene_gt_info,
 )
-from hccepose.bop.models_dir import write_models_dir
+from hccepose.bop.models_dir import save_models_dir
 from hccepose.core.geometry import CropBox, canonical_label_pose, crop_camera, crop_pixel_grid, rotation_about_axis
 from hccepose.mesh import Mesh, compute_model_info
 from hccepose.render import (
@@ -174,7 +174,7 @@ def make_dataset(root: Path) -> list[tuple[int, int, int, int, np.ndarray, np.nd
     """A tiny BOP dataset: two objects (cylinder id 1, box id 2), one scene of two 320x240 images with two
     instances each (poses only; the labels command reads no images). Returns the instances."""
     meshes, infos = zip(cylinder(), box())
-    write_models_dir(root / "models", {1: meshes[0], 2: meshes[1]}, {1: infos[0], 2: infos[1]})
+    save_models_dir(root / "models", {1: meshes[0], 2: meshes[1]}, {1: infos[0], 2: infos[1]})
     scene = root / "train_pbr" / "000000"
     scene.mkdir(parents=True)
     cams, gts, gt_infos, out = {}, {}, {}, []
@@ -187,7 +187,7 @@ def make_dataset(root: Path) -> list[tuple[int, int, int, int, np.ndarray, np.nd
             gts[im_id].append(GTInstance(obj_id, R, t))
             gt_infos[im_id].append(GTInfo((0, 0, 1, 1), (0, 0, 1, 1), 1, 1, 1, 1.0))  # box grown to the mask
             out.append((0, im_id, gt_id, obj_id, R, t))
-    write_scene_camera(scene / "scene_camera.json", cams)
-    write_scene_gt(scene / "scene_gt.json", gts)
-    write_scene_gt_info(scene / "scene_gt_info.json", gt_infos)
+    save_scene_camera(scene / "scene_camera.json", cams)
+    save_scene_gt(scene / "scene_gt.json", gts)
+    save_scene_gt_info(scene / "scene_gt_info.json", gt_infos)
     return out

@@ -10,7 +10,7 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from hccepose.bop.models_dir import load_models_dir, write_models_dir
+from hccepose.bop.models_dir import load_models_dir, save_models_dir
 from hccepose.mesh import (
     Mesh,
     MeshError,
@@ -165,7 +165,7 @@ def test_models_dir_round_trip(tmp_path):
     box, _ = centred(_box())
     sphere = _sphere(25.0, 2)
     infos = {3: compute_model_info(box, [np.diag([1.0, -1.0, -1.0, 1.0])]), 7: compute_model_info(sphere)}
-    write_models_dir(tmp_path, {3: box, 7: sphere}, infos)
+    save_models_dir(tmp_path, {3: box, 7: sphere}, infos)
     names = sorted(p.name for p in tmp_path.iterdir() if p.name != ".hccepose-owned")
     assert names == ["models_info.json", "obj_000003.ply", "obj_000007.ply"]
     meshes, loaded = load_models_dir(tmp_path)
@@ -177,7 +177,7 @@ def test_models_dir_round_trip(tmp_path):
 
 
 def test_models_dir_without_info_computes_it(tmp_path, caplog):
-    write_models_dir(tmp_path, {1: _box()})
+    save_models_dir(tmp_path, {1: _box()})
     (tmp_path / "models_info.json").unlink()
     with caplog.at_level(logging.WARNING):
         _, infos = load_models_dir(tmp_path)
@@ -187,7 +187,7 @@ def test_models_dir_without_info_computes_it(tmp_path, caplog):
 
 
 def test_models_dir_info_without_file_names_the_id(tmp_path):
-    write_models_dir(tmp_path, {1: _box(), 2: _sphere()})
+    save_models_dir(tmp_path, {1: _box(), 2: _sphere()})
     (tmp_path / "obj_000002.ply").unlink()
     with pytest.raises(MeshError, match=r"\[2\].*obj_000002\.ply"):
         load_models_dir(tmp_path)
@@ -196,7 +196,7 @@ def test_models_dir_info_without_file_names_the_id(tmp_path):
 
 
 def test_write_models_dir_writes_bop_keys(tmp_path):
-    write_models_dir(tmp_path, {1: _box()})
+    save_models_dir(tmp_path, {1: _box()})
     entry = json.loads((tmp_path / "models_info.json").read_text())["1"]
     assert {"diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z"} <= set(entry)
 

@@ -9,7 +9,7 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from hccepose.bop.models_dir import load_models_dir, write_models_dir
+from hccepose.bop.models_dir import load_models_dir, save_models_dir
 from hccepose.cli import main
 from hccepose.mesh import compute_model_info, diameter, shift_symmetries
 from hccepose.synth.objects import (
@@ -161,7 +161,7 @@ def test_models_command_writes_builtin_and_mesh_files(tmp_path, capsys):
     block, info = builtin_object("block")
     shift = np.array([10.0, 20.0, 30.0])
     disc, _ = shift_symmetries(info.symmetries_discrete, (), -shift)
-    write_models_dir(src, {4: block.transformed(np.eye(3), shift)},
+    save_models_dir(src, {4: block.transformed(np.eye(3), shift)},
                      {4: compute_model_info(block.transformed(np.eye(3), shift), disc)})
     assert main(["models", "--meshes", str(src), "--out", str(tmp_path / "dst")]) == 0
     meshes, infos = load_models_dir(tmp_path / "dst")

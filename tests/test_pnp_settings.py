@@ -96,7 +96,7 @@ def test_predict_writes_a_low_confidence_pose_unless_told_to_drop_it(exact_case,
     flagged in estimates.jsonl with its pose; --drop-low-confidence leaves it out of the CSV."""
     import json
 
-    from hccepose.bop import read_results_csv, write_rgb
+    from hccepose.bop import load_results_csv, write_rgb
     from hccepose.inference.predict import predict_image
 
     net, box = exact_case
@@ -107,7 +107,7 @@ def test_predict_writes_a_low_confidence_pose_unless_told_to_drop_it(exact_case,
     out = tmp_path / "pred"
     summary = predict_image(image, K, [BoxDetection(1, tuple(box), 0.9)], [], out, estimator=est,
                             save_coords=False, drop_low_confidence=drop)
-    rows = read_results_csv(summary.results_csv)
+    rows = load_results_csv(summary.results_csv)
     (record,) = [json.loads(line) for line in (out / "estimates.jsonl").read_text().splitlines()]
     assert record["low_confidence"] and not record["success"]
     np.testing.assert_allclose(np.reshape(record["R"], (3, 3)), good.R)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from hccepose.bop import BopDataset, load_detections, read_results_csv
+from hccepose.bop import BopDataset, load_detections, load_results_csv
 from hccepose.core import codec
 from hccepose.inference.estimator import Estimator, ObjectNetwork
 from hccepose.inference.predict import predict_split
@@ -49,7 +49,7 @@ def test_predict_split_writes_outputs_and_skips_bad_images(tmp_path, caplog):
     assert {r["im_id"] for r in records} <= {0, 2}
     for r in records:
         assert (tmp_path / "pred" / r["coords_file"]).is_file()
-    results = read_results_csv(summary.results_csv)
+    results = load_results_csv(summary.results_csv)
     assert summary.results_csv.name == "hccepose_ds-test.csv"
     assert len(results) == sum(r["success"] or r["low_confidence"] for r in records)
     per_image = {}

@@ -18,13 +18,13 @@ from hccepose.bop import (
     GTInstance,
     PoseResult,
     results_filename,
-    write_results_csv,
+    save_results_csv,
+    save_scene_camera,
+    save_scene_gt,
+    save_scene_gt_info,
     write_rgb,
-    write_scene_camera,
-    write_scene_gt,
-    write_scene_gt_info,
 )
-from hccepose.bop.models_dir import load_models_dir, write_models_dir
+from hccepose.bop.models_dir import load_models_dir, save_models_dir
 from hccepose.core import codec
 from hccepose.core.geometry import rotation_about_axis, square_crop
 from hccepose.evaluate.api import evaluate_results, write_scores
@@ -53,7 +53,7 @@ def run_dir(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("report")
     root, pred = tmp / "ds", tmp / "pred"
     meshes = {1: _box((40.0, 30.0, 20.0)), 2: _box((24.0, 24.0, 36.0))}
-    write_models_dir(root / "models", meshes)
+    save_models_dir(root / "models", meshes)
     _, infos = load_models_dir(root / "models")
     scene_dir = root / "test" / "000000"
     cams, gts, gt_infos, results, records = {}, {}, {}, [], []
@@ -95,11 +95,11 @@ def run_dir(tmp_path_factory):
     records.append({"scene_id": 0, "im_id": 1, "obj_id": 2, "score": 0.0, "success": False, "reason": "few points",
                     "R": None, "t": None, "bbox": [1, 1, 5, 5], "det_score": 0.2, "source": "gt-oracle",
                     "inliers": 0, "confidence": 0.0, "timings_ms": {}, "coords_file": None})
-    write_scene_camera(scene_dir / "scene_camera.json", cams)
-    write_scene_gt(scene_dir / "scene_gt.json", gts)
-    write_scene_gt_info(scene_dir / "scene_gt_info.json", gt_infos)
+    save_scene_camera(scene_dir / "scene_camera.json", cams)
+    save_scene_gt(scene_dir / "scene_gt.json", gts)
+    save_scene_gt_info(scene_dir / "scene_gt_info.json", gt_infos)
     csv = pred / results_filename("hccepose", "ds", "test")
-    write_results_csv(csv, results)
+    save_results_csv(csv, results)
     (pred / "estimates.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
     (pred / "run.json").write_text(json.dumps({
         "method": "hccepose", "dataset": str(root), "split": "test", "checkpoints": ["runs/a <b>"],

@@ -13,7 +13,7 @@ import pytest
 import trimesh
 
 from hccepose.bop import BopDataset, load_test_targets
-from hccepose.bop.models_dir import load_models_dir, write_models_dir
+from hccepose.bop.models_dir import load_models_dir, save_models_dir
 from hccepose.cli import main as cli_main
 from hccepose.core.geometry import mask_box
 from hccepose.mesh import Mesh
@@ -34,7 +34,7 @@ def _models(folder: Path, with_info: bool = True) -> Path:
     col = ((v - v.min(0)) / np.ptp(v, 0) * 255).astype(np.uint8)
     cyl = trimesh.creation.cylinder(radius=20.0, height=70.0, sections=24)
     cv = np.asarray(cyl.vertices)
-    write_models_dir(folder, {1: Mesh(v, box.faces, vertex_colors=col, name="box"),
+    save_models_dir(folder, {1: Mesh(v, box.faces, vertex_colors=col, name="box"),
                               3: Mesh(cv, cyl.faces, vertex_colors=np.full(cv.shape, 150, np.uint8), name="cyl")})
     if not with_info:
         (folder / "models_info.json").unlink()

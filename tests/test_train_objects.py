@@ -9,7 +9,7 @@ import os
 import pytest
 from tiny import coloured_box
 
-from hccepose.bop.models_dir import write_models_dir
+from hccepose.bop.models_dir import save_models_dir
 from hccepose.model.checkpoint import load_checkpoint
 from hccepose.train.config import TrainConfig
 from hccepose.train.objects import object_dir, parse_obj_ids, train_objects
@@ -21,7 +21,7 @@ def root(tmp_path_factory):
     from hccepose.synth.generate import SynthConfig, generate_split
 
     root = tmp_path_factory.mktemp("two_objects") / "ds"
-    write_models_dir(root / "models", {1: coloured_box(), 2: coloured_box((50.0, 36.0, 24.0))})
+    save_models_dir(root / "models", {1: coloured_box(), 2: coloured_box((50.0, 36.0, 24.0))})
     generate_split(SynthConfig(out=root, split="train_pbr", scenes=2, images_per_scene=3, seed=1,
                                models_dir=root / "models", width=160, height=120, targets_per_scene=(2, 2),
                                distractors=0, progress=False, overwrite=True))

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hccepose.bop.models_dir import write_models_dir
+from hccepose.bop.models_dir import save_models_dir
 from hccepose.mesh import Mesh
 
 TINY_OBJ_ID = 1
@@ -36,7 +36,7 @@ def tiny_dataset(root: str | Path, splits: dict[str, int] | None = None, images_
     from hccepose.synth.generate import SynthConfig, generate_split
 
     root = Path(root)
-    write_models_dir(root / "models", {TINY_OBJ_ID: coloured_box()})
+    save_models_dir(root / "models", {TINY_OBJ_ID: coloured_box()})
     for i, (split, scenes) in enumerate((splits or {"train_pbr": 2}).items()):
         generate_split(SynthConfig(out=root, split=split, scenes=scenes, images_per_scene=images_per_scene,
                                    seed=seed + i, models_dir=root / "models", width=width, height=height,

@@ -239,7 +239,7 @@ def _predict_stage(cfg: AblationConfig, estimator, checkpoint: Path, pred_dir: P
                    device: str) -> dict:
     """Predict the scored split with one inference variant, score it, write the per-instance scores."""
     from hccepose.ablate.scoring import instance_scores
-    from hccepose.bop import BopDataset, read_results_csv
+    from hccepose.bop import BopDataset, load_results_csv
     from hccepose.evaluate.api import write_scores
     from hccepose.evaluate.runner import compute_target_errors, default_targets, pose_scores
     from hccepose.inference.estimator import inference_settings
@@ -254,7 +254,7 @@ def _predict_stage(cfg: AblationConfig, estimator, checkpoint: Path, pred_dir: P
                          save_coords=False, progress=cfg.progress, threads=cfg.threads, device=device, **boxes)
     t1 = time.perf_counter()
     dataset = BopDataset(cfg.dataset)
-    errors = compute_target_errors(dataset, cfg.split, read_results_csv(pred.results_csv),
+    errors = compute_target_errors(dataset, cfg.split, load_results_csv(pred.results_csv),
                                    default_targets(dataset, cfg.split), with_vsd=cfg.vsd, progress=False)
     scores = pose_scores(errors, with_vsd=cfg.vsd)
     scores["meta"] = {"predict_s": round(t1 - t0, 1), "eval_s": round(time.perf_counter() - t1, 1),

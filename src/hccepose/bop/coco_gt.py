@@ -14,6 +14,7 @@ from typing import Any
 
 from hccepose.bop._util import as_float, as_floats, as_int, get_field, read_json, require_dict, require_list, write_json
 from hccepose.bop.errors import BopFormatError
+from hccepose.core.deprecation import deprecated_alias
 
 #: instances under this visible fraction are marked ``ignore`` (BOP 2024 rule)
 COCO_IGNORE_BELOW = 0.1
@@ -79,7 +80,7 @@ def load_scene_gt_coco(path: str | Path) -> SceneGtCoco:
     return out
 
 
-def write_scene_gt_coco(path: str | Path, coco: SceneGtCoco) -> None:
+def save_scene_gt_coco(path: str | Path, coco: SceneGtCoco) -> None:
     """Write scene_gt_coco.json (the fields calc_gt_coco.py writes; segmentations as given)."""
     anns = [a for im_id in sorted(coco.annotations) for a in coco.annotations[im_id]]
     write_json(path, {
@@ -91,3 +92,7 @@ def write_scene_gt_coco(path: str | Path, coco: SceneGtCoco) -> None:
                          "ignore": bool(a.ignore), "segmentation": a.segmentation} for a in anns],
         "info": {"description": "hccepose"}, "licenses": [],
     })
+
+
+# the names before load_* / save_*, kept one release
+write_scene_gt_coco = deprecated_alias(save_scene_gt_coco, "write_scene_gt_coco")

@@ -8,6 +8,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from hccepose.bop.models_info import load_models_info, save_models_info
+from hccepose.core.deprecation import deprecated_alias
 from hccepose.core.io import prepare_output_folder
 from hccepose.core.model_info import ModelInfo
 from hccepose.mesh import Mesh, MeshError, compute_model_info, load_mesh, save_mesh
@@ -24,7 +25,7 @@ def model_filename(obj_id: int) -> str:
     return f"obj_{int(obj_id):06d}.ply"
 
 
-def write_models_dir(out_dir: str | Path, meshes: Mapping[int, Mesh], infos: Mapping[int, ModelInfo] | None = None,
+def save_models_dir(out_dir: str | Path, meshes: Mapping[int, Mesh], infos: Mapping[int, ModelInfo] | None = None,
                      binary: bool = True) -> Path:
     """Write a BOP ``models/`` folder: ``obj_{id:06d}.ply`` per mesh and ``models_info.json`` (computed from
     the meshes, without symmetries, when ``infos`` is None). The folder is marked as made by hccepose; the
@@ -32,12 +33,12 @@ def write_models_dir(out_dir: str | Path, meshes: Mapping[int, Mesh], infos: Map
     already holds one of the files (core.io.prepare_output_folder). Returns the path of models_info.json."""
     out_dir = Path(out_dir)
     if not meshes:
-        raise ValueError(f"write_models_dir({out_dir}): no meshes given")
+        raise ValueError(f"save_models_dir({out_dir}): no meshes given")
     if infos is None:
         infos = {obj_id: compute_model_info(m) for obj_id, m in meshes.items()}
     missing = sorted(set(meshes) - set(infos))
     if missing:
-        raise ValueError(f"write_models_dir({out_dir}): infos has no entry for object ids {missing}")
+        raise ValueError(f"save_models_dir({out_dir}): infos has no entry for object ids {missing}")
     names = [model_filename(i) for i in sorted(meshes)]
     names += [Path(n).with_suffix(".png").name for n, m in zip(names, (meshes[i] for i in sorted(meshes)))
               if m.texture is not None]
@@ -90,3 +91,7 @@ def load_models_dir(models_dir: str | Path) -> tuple[dict[int, Mesh], dict[int, 
     for obj_id in extra:
         infos[obj_id] = compute_model_info(meshes[obj_id])
     return meshes, {i: infos[i] for i in sorted(infos)}
+
+
+# the names before load_* / save_*, kept one release
+write_models_dir = deprecated_alias(save_models_dir, "write_models_dir")

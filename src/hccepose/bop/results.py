@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from hccepose.bop.errors import BopFormatError
+from hccepose.core.deprecation import deprecated_alias
 from hccepose.core.geometry import rotation_problem
 from hccepose.core.io import atomic_write_text
 from hccepose.core.records import ArrayRecord, array_field
@@ -85,7 +86,7 @@ def _fmt(x: float) -> str:
     return repr(float(x))
 
 
-def write_results_csv(path: str | Path, results: list[PoseResult]) -> None:
+def save_results_csv(path: str | Path, results: list[PoseResult]) -> None:
     """Write a BOP results CSV; rejects NaN poses, non-rotations and two times for one image."""
     results = list(results)
     _validate(results, [f"{path}: result {i} (scene {r.scene_id}, image {r.im_id})" for i, r in enumerate(results)])
@@ -117,7 +118,7 @@ def _int(text: str, name: str, where: str) -> int:
         raise BopFormatError(f"{where}: field '{name}' must be an integer, got {text!r}") from None
 
 
-def read_results_csv(path: str | Path) -> list[PoseResult]:
+def load_results_csv(path: str | Path) -> list[PoseResult]:
     """Read and validate a BOP results CSV (7 fields per row, finite values, R a rotation, one time per image)."""
     path = Path(path)
     try:
@@ -145,3 +146,8 @@ def read_results_csv(path: str | Path) -> list[PoseResult]:
         where.append(w)
     _validate(results, where)
     return results
+
+
+# the names before load_* / save_*, kept one release
+write_results_csv = deprecated_alias(save_results_csv, "write_results_csv")
+read_results_csv = deprecated_alias(load_results_csv, "read_results_csv")

@@ -24,6 +24,7 @@ from hccepose.bop._util import (
 )
 from hccepose.bop.errors import BopFormatError
 from hccepose.core.camera import check_intrinsics
+from hccepose.core.deprecation import deprecated_alias
 from hccepose.core.records import ArrayRecord, array_field
 
 
@@ -190,7 +191,7 @@ def load_scene_gt_info(path: str | Path) -> dict[int, list[GTInfo]]:
 # ---------------------------------------------------------------- writers
 
 
-def write_camera_json(path: str | Path, camera: CameraInfo) -> None:
+def save_camera_json(path: str | Path, camera: CameraInfo) -> None:
     """Write a dataset-level camera.json; needs ``camera.width``/``height`` and a K without skew."""
     if camera.width is None or camera.height is None:
         raise BopFormatError(f"{path}: camera.json needs 'width' and 'height' (CameraInfo.width/height are None)")
@@ -202,7 +203,7 @@ def write_camera_json(path: str | Path, camera: CameraInfo) -> None:
     })
 
 
-def write_scene_camera(path: str | Path, cameras: dict[int, CameraInfo]) -> None:
+def save_scene_camera(path: str | Path, cameras: dict[int, CameraInfo]) -> None:
     """Write scene_camera.json from {im_id: CameraInfo} (width/height written when set)."""
     out = {}
     for im_id, cam in sorted(cameras.items()):
@@ -222,7 +223,7 @@ def write_scene_camera(path: str | Path, cameras: dict[int, CameraInfo]) -> None
     write_json(path, out)
 
 
-def write_scene_gt(path: str | Path, gts: dict[int, list[GTInstance]]) -> None:
+def save_scene_gt(path: str | Path, gts: dict[int, list[GTInstance]]) -> None:
     """Write scene_gt.json from {im_id: [GTInstance]}; NaN poses are refused."""
     out = {}
     for im_id, insts in sorted(gts.items()):
@@ -236,7 +237,7 @@ def write_scene_gt(path: str | Path, gts: dict[int, list[GTInstance]]) -> None:
     write_json(path, out)
 
 
-def write_scene_gt_info(path: str | Path, infos: dict[int, list[GTInfo]]) -> None:
+def save_scene_gt_info(path: str | Path, infos: dict[int, list[GTInfo]]) -> None:
     """Write scene_gt_info.json from {im_id: [GTInfo]}."""
     out = {}
     for im_id, items in sorted(infos.items()):
@@ -252,3 +253,10 @@ def write_scene_gt_info(path: str | Path, infos: dict[int, list[GTInfo]]) -> Non
             for g in items
         ]
     write_json(path, out)
+
+
+# the names before load_* / save_*, kept one release
+write_camera_json = deprecated_alias(save_camera_json, "write_camera_json")
+write_scene_camera = deprecated_alias(save_scene_camera, "write_scene_camera")
+write_scene_gt = deprecated_alias(save_scene_gt, "write_scene_gt")
+write_scene_gt_info = deprecated_alias(save_scene_gt_info, "write_scene_gt_info")

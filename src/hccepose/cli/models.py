@@ -10,7 +10,7 @@ import logging
 from pathlib import Path
 
 from hccepose.bop import ModelInfo, load_models_info
-from hccepose.bop.models_dir import MODEL_FILE_RE, write_models_dir
+from hccepose.bop.models_dir import MODEL_FILE_RE, save_models_dir
 from hccepose.core.io import atomic_write_text
 from hccepose.mesh import (
     MESH_EXTENSIONS,
@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
         first = next(iter(bad))
         raise ValueError(f"--strict: {len(bad)} mesh(es) failed the sanity checks, e.g. object {first} "
                          f"({meshes[first].name}): {'; '.join(bad[first])}; nothing written")
-    info_path = write_models_dir(args.out, meshes, infos, binary=not args.ascii)
+    info_path = save_models_dir(args.out, meshes, infos, binary=not args.ascii)
     if detected:
         add_residuals(info_path, detected)
     for obj_id, info in infos.items():

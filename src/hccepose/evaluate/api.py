@@ -12,8 +12,8 @@ from hccepose.bop import (
     ImageTarget,
     load_detections,
     load_image_targets,
+    load_results_csv,
     load_test_targets,
-    read_results_csv,
 )
 from hccepose.bop.models_dir import load_models_dir
 from hccepose.bop.targets import is_image_targets_file
@@ -50,7 +50,7 @@ def evaluate_results(
         check_complete(Path(coords_dir).parent, "--coords")
     if segmentation_json is not None:
         check_complete(Path(segmentation_json).parent, "--segmentation")
-    results = read_results_csv(results_csv)
+    results = load_results_csv(results_csv)
     image_targets = _image_targets(dataset, split, targets_json)
     if targets_json and image_targets is None:
         targets = load_test_targets(targets_json)

@@ -35,7 +35,7 @@ from hccepose.bop import (
     mask_to_rle,
     results_filename,
     save_detections,
-    write_results_csv,
+    save_results_csv,
 )
 from hccepose.bop.coordinate_maps import CoordinateMaps, coordinate_maps_name, save_coordinate_maps
 from hccepose.config import InferenceSettings, to_dict
@@ -146,7 +146,7 @@ class PredictionWriter:
         csv_path = self.out_dir / csv_name
         if self.save_coords:  # present even when no image had an estimate (eval --coords reads it)
             (self.out_dir / "coords").mkdir(exist_ok=True)
-        write_results_csv(csv_path, self.results)
+        save_results_csv(csv_path, self.results)
         segm_path = self.out_dir / "segmentation.json"
         save_detections(segm_path, self.segmentations)
         atomic_write_text(self.out_dir / "estimates.jsonl", "".join(json.dumps(r) + "\n" for r in self.records))

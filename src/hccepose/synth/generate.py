@@ -28,17 +28,17 @@ from hccepose.bop import (
     TestTarget,
     image_filename,
     mask_filename,
+    save_camera_json,
+    save_scene_camera,
+    save_scene_gt,
+    save_scene_gt_info,
     save_test_targets,
-    write_camera_json,
     write_depth,
     write_mask,
     write_rgb,
-    write_scene_camera,
-    write_scene_gt,
-    write_scene_gt_info,
 )
 from hccepose.bop.images import DEPTH_MAX
-from hccepose.bop.models_dir import load_models_dir, write_models_dir
+from hccepose.bop.models_dir import load_models_dir, save_models_dir
 from hccepose.bop.scene_files import load_camera_json
 from hccepose.config import setting, validate
 from hccepose.core.errors import ConfigError, MissingPathError, RunError
@@ -343,9 +343,9 @@ def _generate_scene(ctx: _Context, scene_id: int, on_image=None) -> _SceneResult
             if on_image is not None:
                 on_image()
         else:
-            write_scene_camera(scene_dir / "scene_camera.json", cameras)
-            write_scene_gt(scene_dir / "scene_gt.json", gts)
-            write_scene_gt_info(scene_dir / "scene_gt_info.json", gt_infos)
+            save_scene_camera(scene_dir / "scene_camera.json", cameras)
+            save_scene_gt(scene_dir / "scene_gt.json", gts)
+            save_scene_gt_info(scene_dir / "scene_gt_info.json", gt_infos)
             all_infos = [g for v in gt_infos.values() for g in v]
             return _SceneResult(scene_id, len(cameras), len(all_infos),
                                 sum(g.visib_fract >= cfg.min_visib for g in all_infos), targets_out,
@@ -434,7 +434,7 @@ def _prepare_output(cfg: SynthConfig, meshes: dict[int, Mesh], infos: dict[int, 
     for name in ("models", "models_eval"):  # the BOP toolkit evaluates with models_eval/
         folder = out / name
         if cfg.models_dir is None or Path(cfg.models_dir).resolve() != folder.resolve():
-            write_models_dir(folder, meshes, infos)
+            save_models_dir(folder, meshes, infos)
     camera = CameraInfo(K, cfg.depth_scale, width=cfg.width, height=cfg.height)
     if (out / "camera.json").is_file() and not is_owned(out):
         old = load_camera_json(out / "camera.json")
@@ -442,7 +442,7 @@ def _prepare_output(cfg: SynthConfig, meshes: dict[int, Mesh], infos: dict[int, 
             raise OutputExistsError(f"{out / 'camera.json'} (not written by hccepose) has another camera "
                                     f"({old.width}x{old.height}); refusing to overwrite it: write into another "
                                     f"folder", field="out")
-    write_camera_json(out / "camera.json", camera)
+    save_camera_json(out / "camera.json", camera)
     return split_dir
 
 
