@@ -26,9 +26,10 @@ log = logging.getLogger(__name__)
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
     t = sub.add_parser("train", help="train a detector for the objects of a dataset")
-    t.add_argument("--min-visib", dest="min_visib_fract", type=fraction,
-                   help="instances visible less than this are not targets [0.1, as BOP]")
     flags.add_arguments(t, DetectorTrainConfig, skip=("min_visib_fract",))
+    # the field's own flag (generated) would be --min-visib-fract: the shorter one stays, the field's is its alias
+    t.add_argument("--min-visib", "--min-visib-fract", dest="min_visib_fract", type=fraction,
+                   help="instances visible less than this are not targets [0.1, as BOP]")
     t.add_argument("--resume", action="store_true", help="continue from RUN/detector.pt")
 
     p = sub.add_parser("predict", help="detect on every image of a split; BOP 2023 detection JSON")
