@@ -6,6 +6,7 @@ import logging
 
 import pytest
 
+from hccepose.core.errors import ConfigError
 from hccepose.core.threads import ThreadGovernor, parse_threads, set_threads, usable_cores
 
 
@@ -87,8 +88,9 @@ def test_parse_threads(value, expected):
 
 @pytest.mark.parametrize("value", ["0", "-1", "two", "1.5", 2.5])
 def test_parse_threads_rejects_bad_values(value):
-    with pytest.raises(ValueError, match="--threads"):
+    with pytest.raises(ConfigError, match="^threads: must be 'auto' or a positive integer") as e:
         parse_threads(value)
+    assert e.value.field == "threads"
 
 
 def test_set_threads_in_a_forked_process_after_the_parent_used_threads_does_not_hang():

@@ -20,9 +20,11 @@ import os
 import time
 from collections.abc import Callable
 
+from hccepose.core.errors import ConfigError
+
 log = logging.getLogger(__name__)
 
-#: The value of ``--threads`` that lets the governor choose.
+#: The value of the ``threads`` setting that lets the governor choose.
 AUTO = "auto"
 
 
@@ -34,16 +36,17 @@ def usable_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def parse_threads(value: str | int | None, name: str = "--threads") -> int | None:
-    """``"auto"`` or None -> None (the governor decides); a positive integer -> that count; else ValueError."""
+def parse_threads(value: str | int | None, field: str = "threads") -> int | None:
+    """``"auto"`` or None -> None (the governor decides); a positive integer -> that count; else ConfigError
+    naming the setting ``field``."""
     if value is None or (isinstance(value, str) and value.strip().lower() == AUTO):
         return None
     try:
         n = int(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be 'auto' or a positive integer, got {value!r}") from None
+        raise ConfigError(f"must be 'auto' or a positive integer, got {value!r}", field=field) from None
     if n < 1 or (isinstance(value, float) and not float(value).is_integer()):
-        raise ValueError(f"{name} must be 'auto' or a positive integer, got {value!r}")
+        raise ConfigError(f"must be 'auto' or a positive integer, got {value!r}", field=field)
     return n
 
 
@@ -115,7 +118,7 @@ class ThreadGovernor:
             self.warned = True
             log.warning("the loop runs at %.3g steps/s, %.0f %% of the %.3g steps/s of its first %.0f s: other "
                         "processes compete for the CPU%s", rate, 100 * rate / self.first_rate, self.first_rate,
-                        self.window_s, "" if self.adaptive else " (--threads auto lets the count adapt)")
+                        self.window_s, "" if self.adaptive else " (the threads setting auto lets the count adapt)")
         if not self.adaptive:
             return
         other = next(c for c in self.candidates if c != current)
