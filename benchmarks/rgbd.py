@@ -178,6 +178,7 @@ def _trans_errors(dataset: Path, split: str, pred: Path) -> list[float]:
 def part_b(demo: Path, out: Path, gt_boxes: bool, detections: Path | None = None,
            checkpoint: Path | None = None) -> dict:
     from hccepose.evaluate.api import evaluate_results
+    from hccepose.inference.config import PredictConfig
     from hccepose.inference.predict import predict_split
 
     out.mkdir(parents=True, exist_ok=True)
@@ -187,7 +188,7 @@ def part_b(demo: Path, out: Path, gt_boxes: bool, detections: Path | None = None
     ckpt = [checkpoint or demo / "run" / LAST_CHECKPOINT]
     dets = detections or demo / "detections" / "test.json"
     boxes = {"gt_boxes": True} if gt_boxes or not dets.is_file() else {"detections": dets}
-    common = {"progress": False, "threads": 1, **boxes}
+    common = {"progress": False, "threads": "1", **boxes}
     result: dict = {"boxes": "gt" if "gt_boxes" in boxes else str(dets), "checkpoint": str(ckpt[0]),
                     "sensor_copy_s": round(copy_s, 1)}
 
@@ -199,7 +200,8 @@ def part_b(demo: Path, out: Path, gt_boxes: bool, detections: Path | None = None
     for name, ds, depth in (("rgb_sensor", sensor_ds, False), ("rgbd_sensor", sensor_ds, True),
                             ("rgbd_perfect", demo / "dataset", True), ("rgb_perfect", demo / "dataset", False)):
         t0 = time.perf_counter()
-        pred = predict_split(ds, "test", ckpt, out / name, depth=depth, **common)
+        pred = predict_split(PredictConfig(dataset=ds, split="test", checkpoints=ckpt, out=out / name, depth=depth,
+                                           **common))
         run = json.loads((out / name / "run.json").read_text())
         block = {**scores(ds, pred), "predict_s": round(time.perf_counter() - t0, 1),
                  "pnp_median_ms": pred.timings.get("pnp", {}).get("median_ms"),

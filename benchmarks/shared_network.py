@@ -104,10 +104,11 @@ def train_run(args: argparse.Namespace, name: str, conditioning: str, seed: int,
 def score(args: argparse.Namespace, checkpoints: list, out: Path) -> dict:
     """Predict ``--score-split`` with GT boxes and evaluate: AR / ADD(-S) per object and their means."""
     from hccepose.evaluate.api import evaluate_results
+    from hccepose.inference.config import PredictConfig
     from hccepose.inference.predict import predict_split
 
-    summary = predict_split(args.data, args.score_split, checkpoints, out, gt_boxes=True, threads=str(args.threads),
-                            progress=False, save_coords=False)
+    summary = predict_split(PredictConfig(dataset=args.data, split=args.score_split, checkpoints=checkpoints, out=out,
+                                          gt_boxes=True, threads=str(args.threads), progress=False, save_coords=False))
     scores = evaluate_results(args.data, args.score_split, summary.results_csv, progress=False)
     per = {obj: {"AR": round(b["bop19"]["AR"], 4), "ADD_S": round(b["add_s"]["recall_0.1d"], 4)}
            for obj, b in sorted(scores["per_object"].items(), key=lambda kv: int(kv[0]))}

@@ -233,6 +233,7 @@ def _calibration(args: argparse.Namespace, ckpt: Checkpoint, count: int | None =
 def accuracy(args: argparse.Namespace, onnx_bytes: bytes, int8_static: bytes) -> dict:
     """ADD(-S) on the split with GT boxes: torch, onnxruntime, onnxruntime int8 (dynamic and static)."""
     from hccepose.evaluate.api import evaluate_results
+    from hccepose.inference.config import PredictConfig
     from hccepose.inference.predict import predict_split
 
     out: dict = {}
@@ -247,8 +248,9 @@ def accuracy(args: argparse.Namespace, onnx_bytes: bytes, int8_static: bytes) ->
                 est = Estimator([ObjectNetwork.from_onnx(OnnxPoseNetwork(model, threads=args.threads,
                                                                          device=args.ort_device))],
                                 runtime="onnxruntime", seed=args.seed)
-            summary = predict_split(args.dataset, args.split, [args.checkpoint], Path(tmp) / name, gt_boxes=True,
-                                    estimator=est, progress=False, save_coords=False, threads=args.threads)
+            summary = predict_split(PredictConfig(dataset=args.dataset, split=args.split, checkpoints=[args.checkpoint],
+                                                  out=Path(tmp) / name, gt_boxes=True, progress=False,
+                                                  save_coords=False, threads=str(args.threads)), est)
             scores = evaluate_results(args.dataset, args.split, summary.results_csv, with_vsd=False, progress=False)
             out[name] = {k: round(v, 4) for k, v in scores["add_s"].items()}
     for name in models:

@@ -138,6 +138,7 @@ def test_the_networks_configs_differ_in_exactly_one_setting(dataset, tmp_path):
 def test_strategy_variants_share_the_network_and_differ_in_one_setting(dataset, tmp_path):
     from hccepose.ablate import runner
     from hccepose.bop import load_results_csv
+    from hccepose.inference.config import PredictConfig
     from hccepose.inference.estimator import Estimator
     from hccepose.inference.predict import predict_split
 
@@ -152,8 +153,9 @@ def test_strategy_variants_share_the_network_and_differ_in_one_setting(dataset, 
         assert {k for k in settings["default"] if settings["default"][k] != settings[name][k]} == changed
     # the estimator that kept the network outputs gave what a fresh one gives for the last variant
     ckpt = out / "networks" / "hcce-h3" / "seed0" / "last.pt"
-    fresh = predict_split(dataset, "test", [ckpt], tmp_path / "fresh", gt_boxes=True, threads="1", save_coords=False,
-                          estimator=Estimator.from_checkpoints([ckpt], threshold_output_px=3.0), progress=False)
+    fresh = predict_split(PredictConfig(dataset=dataset, checkpoints=[ckpt], out=tmp_path / "fresh", gt_boxes=True,
+                                        threads="1", save_coords=False, progress=False),
+                          Estimator.from_checkpoints([ckpt], threshold_output_px=3.0))
     ours = load_results_csv(pred / "thr3" / "seed0" / "predictions" / fresh.results_csv.name)
     theirs = load_results_csv(fresh.results_csv)
     assert [(r.R.tolist(), r.t.tolist()) for r in ours] == [(r.R.tolist(), r.t.tolist()) for r in theirs]

@@ -295,7 +295,7 @@ CASES = [
     Case("ablate report without a plan", "ablate --dataset {base}/ds --train-split test --val-split none "
          "--report-only --out {out}", words=("--report-only", "plan.json")),
     Case("predict onnx file with torch", PRED.replace("{base}/junk.bin", "{case}/user/m.onnx"),
-         words=("m.onnx", "--runtime onnxruntime"), setup=_user_folder("user", "m.onnx")),
+         words=("m.onnx", "--runtime: ", "runs with the runtime onnxruntime"), setup=_user_folder("user", "m.onnx")),
     Case("predict onnx junk", PRED.replace("{base}/junk.bin", "{case}/user/m.onnx") + " --runtime onnxruntime",
          words=("m.onnx", "onnxruntime cannot load it"), setup=_user_folder("user", "m.onnx")),
     Case("predict runtime unknown", PRED + " --runtime tensorrt", words=("--runtime", "invalid choice")),

@@ -150,13 +150,19 @@ class BoxesDetector:
 
 
 def test_settings_object_and_keyword_overrides():
-    from hccepose.config import ConfigError, InferenceSettings
+    from hccepose.config import ConfigError
+    from hccepose.inference.settings import InferenceSettings
+    from hccepose.pnp import PnPSettings
+    from hccepose.rgbd import RGBDSettings
 
-    est = Estimator([], settings=InferenceSettings(strategy="f", iterations=30), seed=4)
-    assert (est.strategy, est.iterations, est.seed, est.settings.refine_error) == ("f", 30, 4, "object")
-    assert Estimator([], strategy="b").settings == InferenceSettings(strategy="b")  # the old keywords
+    est = Estimator([], settings=InferenceSettings(pnp=PnPSettings(strategy="f", iterations=30)), seed=4)
+    p = est.settings.pnp
+    assert (p.strategy, p.iterations, p.seed, p.refine_error) == ("f", 30, 4, "object")
+    assert Estimator([], strategy="b").settings == InferenceSettings(pnp=PnPSettings(strategy="b"))  # leaf keywords
+    assert Estimator([], rgbd=RGBDSettings(icp_rounds=3)).settings.rgbd.icp_rounds == 3  # or a whole section
+    assert Estimator([], depth_iterations=7).settings.rgbd.depth_iterations == 7
     for bad, word in (({"iterations": 0}, "iterations"), ({"threshold_px": -1.0}, "threshold_px"),
-                      ({"strategy": "x"}, "strategy"), ({"nosuch": 1}, "nosuch")):
+                      ({"strategy": "x"}, "strategy"), ({"nosuch": 1}, "nosuch"), ({"icp_points": 0}, "icp_points")):
         with pytest.raises(ConfigError, match=word):
             Estimator([], **bad)
 
@@ -180,11 +186,51 @@ def test_estimate_without_boxes_uses_the_detector():
         Estimator([net], detector=BoxesDetector([], (3, 4)))
 
 
-def test_estimator_reads_its_settings_as_attributes():
-    from hccepose.config import InferenceSettings
-    from hccepose.inference.estimator import Estimator
+def test_settings_load_from_a_flat_mapping_and_are_read_through_their_sections():
+    """The flat mapping of run.json and of the ablation's variants (leaf names) loads into the sections and comes
+    back out the same; the Estimator has no attribute per setting (its settings are read where they live)."""
+    from hccepose.config import ConfigError
+    from hccepose.inference.settings import InferenceSettings
+    from hccepose.pnp import PnPSettings
 
-    est = Estimator([], settings=InferenceSettings(strategy="bf", seed=7), mask_threshold=0.6)
-    assert (est.strategy, est.seed, est.mask_threshold, est.iterations) == ("bf", 7, 0.6, 150)
-    with pytest.raises(AttributeError, match="no_such_setting"):
-        est.no_such_setting  # noqa: B018
+    flat = {"strategy": "bf", "seed": 7, "mask_threshold": 0.6, "depth_iterations": 5}
+    s = InferenceSettings.from_dict(flat)
+    assert (s.pnp.strategy, s.pnp.seed, s.mask_threshold, s.rgbd.depth_iterations, s.pnp.iterations) == \
+        ("bf", 7, 0.6, 5, 150)
+    assert InferenceSettings.from_dict(s.to_flat()) == s == InferenceSettings.from_dict(
+        {"pnp": {"strategy": "bf", "seed": 7}, "rgbd": {"depth_iterations": 5}, "mask_threshold": 0.6})
+    leaves = list(InferenceSettings().to_flat())
+    assert len(leaves) == len(set(leaves)) and {"strategy", "min_confidence", "depth_min_confidence"} <= set(leaves)
+    with pytest.raises(ConfigError, match="nosuch"):
+        InferenceSettings.from_dict({"nosuch": 1})
+    est = Estimator([], settings=s)
+    assert est.settings.pnp == PnPSettings(strategy="bf", seed=7)
+    with pytest.raises(AttributeError):
+        est.strategy  # noqa: B018
+
+
+def test_output_cache_skips_the_network_for_crops_it_has_seen():
+    """With an OutputCache, the second estimate of the same crops does not run the network and gives the same
+    arrays (a setting after the network may differ: the ablation's inference variants)."""
+    from hccepose.inference.cache import OutputCache
+
+    mesh, info = builtin_object("drill")
+    box = _box(mesh)
+    net, _ = _exact_network(mesh, info, box)
+    calls = []
+    net.model.register_forward_hook(lambda *_: calls.append(1))
+    cache = OutputCache(10**8)
+    image = np.zeros((240, 320, 3), np.uint8)
+    det = [BoxDetection(1, tuple(box), 0.9)]
+    first = Estimator([net], seed=0, output_cache=cache).estimate(image, K, det)[0]
+    assert len(calls) == 1 and len(cache) == 1
+    again = Estimator([net], seed=0, output_cache=cache).estimate(image, K, det)[0]
+    assert len(calls) == 1 and cache.hits == 1
+    for name in ("crop_mask", "front_xyz", "back_xyz", "codes", "R", "t"):
+        np.testing.assert_array_equal(getattr(first, name), getattr(again, name))
+    other = Estimator([net], seed=0, output_cache=cache, strategy="f").estimate(image, K, det)[0]
+    assert len(calls) == 1 and other.success
+    Estimator([net], seed=0, output_cache=OutputCache(0)).estimate(image, K, det)  # too small to keep anything
+    assert len(calls) == 2
+    with pytest.raises(ValueError, match="max_bytes"):
+        OutputCache(-1)

@@ -1,9 +1,11 @@
-"""The PnP's scoring and min_confidence as inference settings: restated names pinned to pnp's, the generated CLI
-flags, and the Estimator passing them to solve_pose (the pose it returns is solve_pose's with those settings)."""
+"""The PnP's settings (pnp.PnPSettings, a section of the inference settings): the pnp modules' own choices and
+default, the generated CLI flags, and the Estimator passing them to solve_pose (the pose it returns is
+solve_pose's with those settings)."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import numpy as np
 import pytest
@@ -13,20 +15,24 @@ from test_inference import _box, _exact_network
 
 from hccepose import config
 from hccepose.cli import predict as predict_cli
-from hccepose.config import ConfigError, InferenceSettings
-from hccepose.config import settings as config_settings
+from hccepose.config import ConfigError
 from hccepose.core.geometry import crop_pixel_grid
 from hccepose.detect.boxes import BoxDetection
+from hccepose.inference.config import PredictConfig
 from hccepose.inference.estimator import Estimator
-from hccepose.pnp import MIN_CONFIDENCE, SCORINGS, solve_pose
+from hccepose.inference.settings import InferenceSettings
+from hccepose.pnp import MIN_CONFIDENCE, REFINE_ERRORS, SCORINGS, STRATEGIES, PnPSettings, solve_pose
 from hccepose.synth.objects import builtin_object
 
 
-def test_config_restates_pnps_scorings_and_min_confidence():
-    assert tuple(config_settings.SCORINGS) == tuple(SCORINGS)
-    assert config_settings.MIN_CONFIDENCE == MIN_CONFIDENCE
-    s = InferenceSettings()
+def test_the_settings_take_their_choices_and_default_from_the_pnp_modules():
+    choices = {f.name: f.metadata["choices"] for f in dataclasses.fields(PnPSettings)}
+    assert choices["strategy"] is STRATEGIES and choices["refine_error"] is REFINE_ERRORS
+    assert choices["scoring"] is SCORINGS
+    s = InferenceSettings().pnp
     assert (s.scoring, s.min_confidence) == ("marginal", MIN_CONFIDENCE)
+    with pytest.raises(ConfigError, match="strategy"):
+        PnPSettings(strategy="x")
 
 
 def test_scoring_and_min_confidence_flags_are_generated_and_checked():
@@ -34,14 +40,14 @@ def test_scoring_and_min_confidence_flags_are_generated_and_checked():
     predict_cli.add_arguments(parser)
     base = ["--checkpoints", "x.pt", "--out", "o"]
     args = parser.parse_args([*base, "--scoring", "count", "--min-confidence", "0.3"])
-    s = predict_cli.settings_from_args(args)
+    s = predict_cli.config_from_args(args).inference.pnp
     assert (s.scoring, s.min_confidence) == ("count", 0.3)
-    assert predict_cli.settings_from_args(parser.parse_args(base)) == InferenceSettings()
+    assert predict_cli.config_from_args(parser.parse_args(base)) == PredictConfig(checkpoints=("x.pt",), out="o")
     with pytest.raises(SystemExit):  # argparse's choices
         parser.parse_args([*base, "--scoring", "median"])
     with pytest.raises(ConfigError, match="min_confidence"):
-        predict_cli.settings_from_args(parser.parse_args([*base, "--min-confidence", "1.5"]))
-    assert config.to_dict(InferenceSettings(scoring="count"))["scoring"] == "count"
+        predict_cli.config_from_args(parser.parse_args([*base, "--min-confidence", "1.5"]))
+    assert config.to_dict(InferenceSettings(pnp=PnPSettings(scoring="count")))["pnp"]["scoring"] == "count"
 
 
 @pytest.fixture(scope="module")
@@ -105,8 +111,8 @@ def test_predict_writes_a_low_confidence_pose_unless_told_to_drop_it(exact_case,
     write_rgb(image, np.zeros((240, 320, 3), np.uint8))
     est = Estimator([net], seed=0, min_confidence=min(1.0, good.confidence + 0.01))
     out = tmp_path / "pred"
-    summary = predict_image(image, K, [BoxDetection(1, tuple(box), 0.9)], [], out, estimator=est,
-                            save_coords=False, drop_low_confidence=drop)
+    summary = predict_image(image, K, [BoxDetection(1, tuple(box), 0.9)],
+                            PredictConfig(out=out, save_coords=False, drop_low_confidence=drop), est)
     rows = load_results_csv(summary.results_csv)
     (record,) = [json.loads(line) for line in (out / "estimates.jsonl").read_text().splitlines()]
     assert record["low_confidence"] and not record["success"]

@@ -12,6 +12,7 @@ import torch
 
 from hccepose.bop import BopDataset, load_detections, load_results_csv
 from hccepose.core import codec
+from hccepose.inference.config import PredictConfig
 from hccepose.inference.estimator import Estimator, ObjectNetwork
 from hccepose.inference.predict import predict_split
 from hccepose.synth import SynthConfig, generate_split
@@ -40,8 +41,8 @@ def test_predict_split_writes_outputs_and_skips_bad_images(tmp_path, caplog):
     c = codec.code_channels("hcce", 8)
     net = ObjectNetwork(1, ConstantCodes(1 + 2 * c, 16), info, "hcce", 8, 32, 16)
     with caplog.at_level(logging.WARNING):
-        summary = predict_split(root, "test", [], tmp_path / "pred", gt_boxes=True, estimator=Estimator([net]),
-                                progress=False)
+        summary = predict_split(PredictConfig(dataset=root, out=tmp_path / "pred", gt_boxes=True, progress=False),
+                                Estimator([net]))
     assert summary.n_failed_images == 1 and summary.n_images == 2
     assert any("image 1" in r.getMessage() for r in caplog.records)
     records = [json.loads(line) for line in (tmp_path / "pred" / "estimates.jsonl").read_text().splitlines()]
@@ -206,7 +207,7 @@ def test_estimator_detector_and_images_without_detections(det_data, tmp_path, ca
     c = codec.code_channels("hcce", 8)
     est = Estimator([ObjectNetwork(1, ConstantCodes(1 + 2 * c, 16), info, "hcce", 8, 32, 16)], detector=NoBoxes())
     with caplog.at_level(logging.INFO):
-        summary = predict_split(ds, "test", [], tmp_path / "pred", estimator=est, progress=False)
+        summary = predict_split(PredictConfig(dataset=ds, out=tmp_path / "pred", progress=False), est)
     assert summary.n_images == 2 and summary.n_estimates == 0 and summary.n_failed_images == 0
     assert "no detections" in caplog.text
     assert "detect" in summary.timings

@@ -15,6 +15,7 @@ from stand_in import logit as _logit
 from hccepose.core import codec
 from hccepose.core.geometry import square_crop
 from hccepose.detect.boxes import BoxDetection
+from hccepose.inference.config import PredictConfig
 from hccepose.inference.estimator import Estimator, ObjectNetwork
 from hccepose.render import render_labels, render_object
 from hccepose.synth.objects import builtin_object
@@ -80,8 +81,8 @@ def test_predict_with_depth_writes_rgbd_results(tmp_path, case):
     root = tiny_dataset(tmp_path / "ds", {"test": 1}, images_per_scene=2)
     # an object-1 network that sees nothing useful: the point is the files, not the poses
     est = Estimator([case["net"]], seed=0)
-    out = predict_split(root, "test", [], tmp_path / "pred", gt_boxes=True, estimator=est, depth=True,
-                        progress=False, threads=1)
+    out = predict_split(PredictConfig(dataset=root, out=tmp_path / "pred", gt_boxes=True, depth=True,
+                                      progress=False, threads="1"), est)
     assert out.results_csv.name.startswith("hccepose-rgbd_")  # the method names the modality (BOP RGB-D track)
     run = json.loads((tmp_path / "pred" / "run.json").read_text())
     assert run["modality"] == "rgbd" and run["depth_fallbacks"] >= 0
@@ -96,7 +97,7 @@ def test_the_report_states_the_modality():
     assert modality_text({"modality": "rgbd", "depth_fallbacks": 3}).startswith("RGB-D")
     assert "3 estimate(s) fell back" in modality_text({"modality": "rgbd", "depth_fallbacks": 3})
     assert modality_text({"modality": "rgb"}) == "RGB only (no depth image used)"
-    assert "before predict --depth" in modality_text({}) and "before" in modality_text(None)
+    assert "before predict took depth" in modality_text({}) and "before" in modality_text(None)
 
 
 def test_predict_depth_bad_inputs_fall_back_visibly(tmp_path, case, caplog, capsys):
@@ -117,8 +118,8 @@ def test_predict_depth_bad_inputs_fall_back_visibly(tmp_path, case, caplog, caps
     write_depth(scene / "depth" / "000001.png", np.full((60, 80), 500.0), 1.0)  # image 1: another size
     est = Estimator([case["net"]], seed=0)
     with caplog.at_level(logging.WARNING):
-        predict_split(root, "test", [], tmp_path / "pred", gt_boxes=True, estimator=est, depth=True, progress=False,
-                      threads=1)
+        predict_split(PredictConfig(dataset=root, out=tmp_path / "pred", gt_boxes=True, depth=True, progress=False,
+                                    threads="1"), est)
     records = [json.loads(line) for line in (tmp_path / "pred" / "estimates.jsonl").read_text().splitlines()]
     by_image = {r["im_id"]: r for r in records}
     assert by_image[0]["modality"] == "rgb" and "wrong depth_scale" in by_image[0]["depth_fallback"]

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from test_inference import R_GT, T_GT, K, _box, _exact_network
 
+from hccepose.core.errors import ConfigError
 from hccepose.detect.boxes import BoxDetection
 from hccepose.inference.estimator import Estimator
 from hccepose.inference.runtime import OnnxPoseNetwork, check_runtime
@@ -73,8 +74,9 @@ def test_estimator_from_an_onnx_file(tmp_path):
     crops = np.random.default_rng(1).integers(0, 256, (3, net.input_size, net.input_size, 3), dtype=np.uint8)
     for a, b in zip(est.probabilities(net, crops), ref.probabilities(ref_net, crops)):
         assert np.abs(a - b).max() < 1e-5
-    with pytest.raises(ValueError, match="runtime='onnxruntime'"):
+    with pytest.raises(ConfigError, match="runs with the runtime onnxruntime") as err:
         Estimator.from_checkpoints([out])
+    assert err.value.field == "runtime"
 
 
 def test_bad_runtime_options_are_named():
@@ -159,8 +161,8 @@ print(json.dumps({{"modules": sorted(m for m in ("torch", "torchvision") if m in
 
 def test_warmup_leaves_no_kernel_to_compile_for_a_prediction(exact):
     """After compile_kernels, estimating (every PnP strategy, and the RGB-D path with ICP) compiles nothing new."""
-    from hccepose.config import STRATEGIES
     from hccepose.inference.warmup import compile_kernels, kernel_signatures
+    from hccepose.pnp import STRATEGIES
     from hccepose.render import render_object
 
     net, box = exact

@@ -221,6 +221,7 @@ def median_image_ms(dets: list) -> float | None:
 def run_demo(cfg: DemoConfig) -> dict:
     """Run the six stages; returns a summary with the scores and where everything is."""
     from hccepose.evaluate.api import evaluate_results, write_scores
+    from hccepose.inference.config import PredictConfig
     from hccepose.inference.predict import predict_split
     from hccepose.report.page import write_report
 
@@ -254,13 +255,14 @@ def run_demo(cfg: DemoConfig) -> dict:
     detection, detection_timing = stage("detect_s", f"[4/6] detecting on the {split} split -> {dets_file}",
                       lambda: detect_and_score(cfg, dataset, det_dir, dets_file))
     checkpoints = [run_dir / LAST_CHECKPOINT]
-    common = {"device": cfg.device, "progress": cfg.progress, "threads": cfg.threads}
+    common = {"dataset": dataset, "split": split, "checkpoints": checkpoints, "device": cfg.device,
+              "progress": cfg.progress, "threads": cfg.threads}
     pred = stage("predict_s", f"[5/6] predicting on the {split} split from the detections -> {pred_dir}, and from "
                  f"GT boxes -> {oracle_dir}",
-                 lambda: (predict_split(dataset, split, checkpoints, pred_dir, detections=dets_file, **common),
-                          predict_split(dataset, split, checkpoints, oracle_dir, gt_boxes=True, **common),
-                          predict_split(dataset, split, checkpoints, out / "predictions_rgbd", detections=dets_file,
-                                        depth=True, **common)))  # RGB-D: the same network and boxes with depth
+                 lambda: (predict_split(PredictConfig(out=pred_dir, detections=dets_file, **common)),
+                          predict_split(PredictConfig(out=oracle_dir, gt_boxes=True, **common)),
+                          predict_split(PredictConfig(out=out / "predictions_rgbd", detections=dets_file, depth=True,
+                                                      **common))))  # RGB-D: the same network and boxes with depth
 
     def evaluate(p) -> dict:  # noqa: ANN001
         return evaluate_results(dataset, split, p.results_csv, segmentation_json=p.segmentation_json,

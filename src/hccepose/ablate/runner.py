@@ -25,7 +25,6 @@ are chosen by the training on its validation split).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -38,8 +37,6 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from hccepose.ablate.arms import INFERENCES, NETWORKS, STUDIES, parse_studies, units
 from hccepose.ablate.layout import (
@@ -192,31 +189,6 @@ def train_config(base: dict[str, Any], net: str, seed: int, run_dir: Path, devic
 # ---------------------------------------------------------------------------------------------------- one unit
 
 
-def _memo_estimator_class():  # noqa: ANN202
-    from hccepose.inference.estimator import Estimator
-
-    class MemoEstimator(Estimator):
-        """An Estimator that keeps each batch's network outputs (up to :data:`MEMO_BYTES`): the inference
-        variants of one network differ only after the network, so it runs once per image."""
-
-        def probabilities(self, net, crops, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN201
-            memo = self.__dict__.setdefault("_memo", {})
-            digest = hashlib.sha1(np.ascontiguousarray(crops).tobytes())
-            for extra in (*args, *kwargs.values()):  # e.g. a shared network's per-crop object indices
-                digest.update(b"-" if extra is None else np.ascontiguousarray(extra).tobytes())
-            key = (net.obj_id, crops.shape, digest.hexdigest())
-            if key in memo:
-                return tuple(a.copy() for a in memo[key])
-            out = super().probabilities(net, crops, *args, **kwargs)
-            size = sum(a.nbytes for a in out)
-            if self.__dict__.get("_memo_bytes", 0) + size <= MEMO_BYTES:
-                memo[key] = tuple(a.copy() for a in out)
-                self.__dict__["_memo_bytes"] = self.__dict__.get("_memo_bytes", 0) + size
-            return out
-
-    return MemoEstimator
-
-
 def _train_stage(tcfg, run_dir: Path, key: dict) -> dict:  # noqa: ANN001
     """Train (or continue, or reuse) one network; returns what happened."""
     from hccepose.train.loop import train
@@ -242,6 +214,7 @@ def _predict_stage(cfg: AblationConfig, estimator, checkpoint: Path, pred_dir: P
     from hccepose.bop import BopDataset, load_results_csv
     from hccepose.evaluate.api import write_scores
     from hccepose.evaluate.runner import compute_target_errors, default_targets, pose_scores
+    from hccepose.inference.config import PredictConfig
     from hccepose.inference.estimator import inference_settings
     from hccepose.inference.predict import predict_split
 
@@ -250,8 +223,9 @@ def _predict_stage(cfg: AblationConfig, estimator, checkpoint: Path, pred_dir: P
     estimator.settings = inference_settings(None, **INFERENCES[variant].settings())
     t0 = time.perf_counter()
     boxes = {"detections": cfg.detections} if cfg.detections else {"gt_boxes": True}
-    pred = predict_split(cfg.dataset, cfg.split, [checkpoint], pred_dir / "predictions", estimator=estimator,
-                         save_coords=False, progress=cfg.progress, threads=cfg.threads, device=device, **boxes)
+    pred = predict_split(PredictConfig(dataset=cfg.dataset, split=cfg.split, checkpoints=(str(checkpoint),),
+                                       out=pred_dir / "predictions", save_coords=False, progress=cfg.progress,
+                                       threads=cfg.threads, device=device, **boxes), estimator)
     t1 = time.perf_counter()
     dataset = BopDataset(cfg.dataset)
     errors = compute_target_errors(dataset, cfg.split, load_results_csv(pred.results_csv),
@@ -288,7 +262,10 @@ def run_unit(cfg: AblationConfig, base: dict[str, Any], net: str, seed: int, var
             done[variant] = {"cached": True}
             continue
         if estimator is None:
-            estimator = _memo_estimator_class().from_checkpoints([checkpoint], device=device)
+            from hccepose.inference.estimator import Estimator, OutputCache
+
+            # the inference variants of one network differ only after the network: it runs once per image
+            estimator = Estimator.from_checkpoints([checkpoint], device=device, output_cache=OutputCache(MEMO_BYTES))
         done[variant] = _predict_stage(cfg, estimator, checkpoint, pred_dir, variant, device)
         atomic_write_json(pred_dir / DONE_FILE, pkey)
     return {"network": net, "seed": seed, "device": device, "training": trained, "predictions": done,

@@ -19,9 +19,8 @@ from hccepose.config.schema import (
     to_dict,
     validate,
 )
-from hccepose.config.settings import REFINE_ERRORS, STRATEGIES, InferenceSettings
 
 __all__ = [
-    "REFINE_ERRORS", "STRATEGIES", "ConfigError", "InferenceSettings", "check_fields", "dump_config", "from_dict",
-    "leaves", "load_config", "merge", "nest", "read_mapping", "save_config", "setting", "to_dict", "validate",
+    "ConfigError", "check_fields", "dump_config", "from_dict", "leaves", "load_config", "merge", "nest", "read_mapping",
+    "save_config", "setting", "to_dict", "validate",
 ]

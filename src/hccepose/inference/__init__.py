@@ -1,5 +1,9 @@
-"""From an image, K and 2D boxes to poses (``estimator``), and over a BOP split to files (``predict``)."""
+"""From an image, K and 2D boxes to poses (``estimator``), and over a BOP split to files (``predict``); the
+Estimator's settings (``settings``), a prediction run's (``config``) and the network-output cache (``cache``)."""
 
+from hccepose.inference.cache import OutputCache
+from hccepose.inference.config import PredictConfig
 from hccepose.inference.estimator import Estimator, ObjectNetwork, PoseEstimate
+from hccepose.inference.settings import InferenceSettings
 
-__all__ = ["Estimator", "ObjectNetwork", "PoseEstimate"]
+__all__ = ["Estimator", "InferenceSettings", "ObjectNetwork", "OutputCache", "PoseEstimate", "PredictConfig"]

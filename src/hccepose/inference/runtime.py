@@ -53,8 +53,8 @@ def read_pose_metadata(meta: dict[str, str], name: str) -> dict[str, Any]:
     """The hccepose record of an ONNX file's ``custom_metadata_map``; ValueError naming the file when it has none,
     is another format or version, or lacks a field."""
     if METADATA_KEY not in meta:
-        raise ValueError(f"{name}: not an hccepose ONNX export (no {METADATA_KEY!r} metadata; make one with "
-                         f"'hccepose export --checkpoint RUN --out FILE.onnx')")
+        raise ValueError(f"{name}: not an hccepose ONNX export (no {METADATA_KEY!r} metadata; export a "
+                         f"checkpoint with 'hccepose export')")
     try:
         record = json.loads(meta[METADATA_KEY])
     except json.JSONDecodeError as exc:

@@ -5,8 +5,8 @@
 2. Checks that fall back to the RGB pose (``modality="rgb"``, ``fallback`` saying why): too few mask pixels with
    depth (none at all, holes, a depth image of the wrong scene), or a measured shape that is not the predicted
    one's size (the median ratio of point distances off 1 by more than ``max_scale_error``: a wrong depth_scale).
-3. RANSAC over the correspondences (:func:`~hccepose.rgbd.ransac.ransac_rigid`, threshold ``threshold`` x the
-   diameter).
+3. RANSAC over the correspondences (:func:`~hccepose.rgbd.ransac.ransac_rigid`, threshold ``depth_threshold`` x
+   the diameter).
 4. Fusion with the 2D-3D evidence: the RGB pose and the 3D-3D pose are both scored per mask pixel, each pixel by
    what measures it: a pixel with depth counts when the pose's point lies within the threshold of the measured
    one, a pixel without depth when it reprojects within the RGB threshold (pixels). The higher score wins.
@@ -29,29 +29,8 @@ from hccepose.rgbd.depth import masked_points, sample_depth
 from hccepose.rgbd.icp import icp_point_to_plane
 from hccepose.rgbd.kabsch import similarity_scale
 from hccepose.rgbd.ransac import ransac_rigid, residuals
+from hccepose.rgbd.settings import RGBDSettings
 from hccepose.rgbd.surface import ModelSurface
-
-
-@dataclass(frozen=True)
-class RGBDSettings:
-    """``threshold``: the 3D inlier distance in diameters; ``iterations``: RANSAC's minimal sets;
-    ``min_depth_pixels`` / ``min_depth_fraction``: the depth pixels a mask needs (count and share);
-    ``max_scale_error``: the largest accepted ratio between measured and predicted sizes (either way);
-    ``icp_points``: depth points ICP uses at most; ``icp_rounds``; ``icp_min_distance``: the ICP gate's floor
-    in diameters; ``min_confidence``: below it the pose is returned with success False. ``threshold`` and
-    ``max_scale_error`` were chosen on the demo's validation split (a 500-step network: thresholds 0.03 / 0.05 /
-    0.08 / 0.1 / 0.15 gave ADD(-S) 0.78 / 0.81 / 0.84 / 0.86 / 0.86; a scale bound of 1.5 sent 10 of 112 poorly
-    predicted instances back to RGB, 3.0 sent 2, and still catches a depth_scale 10x off)."""
-
-    threshold: float = 0.1
-    iterations: int = 100
-    min_depth_pixels: int = 30
-    min_depth_fraction: float = 0.2
-    max_scale_error: float = 3.0
-    icp_points: int = 600
-    icp_rounds: int = 20
-    icp_min_distance: float = 0.01
-    min_confidence: float = 0.1
 
 
 @dataclass(eq=False)
@@ -130,9 +109,9 @@ def solve_pose_rgbd(mask: np.ndarray, front_xyz: np.ndarray, pixel_uv: np.ndarra
     if not 1 / cfg.max_scale_error <= scale <= cfg.max_scale_error:
         return fallback(f"depth: the measured points span {scale:.3g}x the predicted object's size (a wrong "
                         f"depth_scale?)", scale)
-    tau = cfg.threshold * diameter
+    tau = cfg.depth_threshold * diameter
     t1 = time.perf_counter()
-    fit = ransac_rigid(q, p, tau, cfg.iterations, rng)
+    fit = ransac_rigid(q, p, tau, cfg.depth_iterations, rng)
     t2 = time.perf_counter()
     ms["ransac"] = (t2 - t1) * 1e3
     no_depth = usable & ~samples.valid
@@ -170,5 +149,5 @@ def solve_pose_rgbd(mask: np.ndarray, front_xyz: np.ndarray, pixel_uv: np.ndarra
             result.R, result.t, result.icp = icp.R, icp.t, True
             result.confidence, result.icp_fitness, result.icp_rmse = icp.fitness, icp.fitness, icp.rmse
         ms["icp"] = (time.perf_counter() - t3) * 1e3
-    result.success = result.confidence >= cfg.min_confidence
+    result.success = result.confidence >= cfg.depth_min_confidence
     return result
