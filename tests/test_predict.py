@@ -212,3 +212,84 @@ def test_estimator_detector_and_images_without_detections(det_data, tmp_path, ca
     assert "no detections" in caplog.text
     assert "detect" in summary.timings
     assert json.loads((tmp_path / "pred" / "run.json").read_text())["images_without_detections"] == 2
+
+
+# ------------------------------------------------------------------------------------------ the steps alone
+
+
+def test_predict_config_checks_its_fields_and_loads_flat_settings():
+    """PredictConfig's limits come from its fields' metadata (the ConfigError names the field); the cross-field
+    rules name one of the fields; a flat mapping fills the inference section; leaf names are unique (one flag
+    each)."""
+    from hccepose.cli.flags import flag_name
+    from hccepose.config import ConfigError, leaves
+
+    for bad, field in (({"min_score": 2.0}, "min_score"), ({"top_k": 0}, "top_k"), ({"max_images": 0}, "max_images"),
+                       ({"pnp_threads": 0}, "pnp_threads"), ({"runtime": "tensorrt"}, "runtime"),
+                       ({"gt_boxes": True, "top_k": 2}, "gt_boxes"), ({"gt_boxes": True, "detector": "d"}, "detector"),
+                       ({"method": "a_b"}, "method"), ({"split": "../x"}, "split"), ({"threads": "many"}, "threads")):
+        with pytest.raises(ConfigError) as err:
+            PredictConfig(**bad)
+        assert err.value.field == field, bad
+    cfg = PredictConfig.from_dict({"checkpoints": ["a.pt"], "strategy": "f", "depth_iterations": 9, "top_k": 3})
+    assert (cfg.checkpoints, cfg.inference.pnp.strategy, cfg.inference.rgbd.depth_iterations, cfg.top_k) == \
+        (("a.pt",), "f", 9, 3)
+    assert PredictConfig(out=Path("o"), checkpoints=[Path("a.pt")]).out == "o"  # paths kept as strings
+    flags = [flag_name(path) for path, _, _ in leaves(PredictConfig)]
+    assert len(flags) == len(set(flags))
+    assert PredictConfig(method="m", depth=True).results_method() == "m-rgbd"
+
+
+def test_check_inputs_names_each_missing_path_before_anything_is_loaded(tmp_path):
+    from hccepose.config import ConfigError
+    from hccepose.core.errors import MissingPathError
+    from hccepose.inference.predict import check_inputs
+
+    (tmp_path / "ds").mkdir()
+    ok = {"out": str(tmp_path / "o"), "dataset": str(tmp_path / "ds"), "gt_boxes": True}
+    check_inputs(PredictConfig(**ok), split_mode=True)
+    for change, field in (({"checkpoints": [str(tmp_path / "none.pt")]}, "checkpoints"),
+                          ({"dataset": str(tmp_path / "none")}, "dataset"),
+                          ({"gt_boxes": False, "detections": str(tmp_path / "d.json")}, "detections"),
+                          ({"gt_boxes": False, "detector": str(tmp_path / "run")}, "detector"),
+                          ({"targets": str(tmp_path / "t.json")}, "targets")):
+        with pytest.raises(MissingPathError) as err:
+            check_inputs(PredictConfig(**{**ok, **change}), split_mode=True)
+        assert err.value.field == field
+    with pytest.raises(ConfigError) as err:
+        check_inputs(PredictConfig(out="o"), split_mode=True)
+    assert err.value.field == "dataset"
+    check_inputs(PredictConfig(out="o"), split_mode=False)  # the image mode needs no dataset
+
+
+def test_the_box_source_is_exactly_one():
+    from hccepose.config import ConfigError
+    from hccepose.inference.boxes import given_detector
+
+    class Det:
+        name, obj_ids = "det", (1,)
+
+        def detect(self, image):
+            return []
+
+    est = Estimator([], detector=None)
+    with pytest.raises(ConfigError, match="exactly one box source"):
+        given_detector(PredictConfig(), est)  # none at all
+    est.detector = Det()
+    assert given_detector(PredictConfig(), est) is est.detector  # the estimator's own
+    assert given_detector(PredictConfig(gt_boxes=True), est) is None  # a named source wins
+
+
+def test_the_run_record_counts_what_fell_back_to_rgb(caplog):
+    from hccepose.inference.predict import Tally, finish_record
+    from hccepose.inference.records import run_metadata
+
+    est = Estimator([ObjectNetwork(1, ConstantCodes(1 + 2 * codec.code_channels("hcce", 8), 16), None, "hcce", 8,
+                                   32, 16)], strategy="bf")
+    meta = run_metadata(est, ["a.pt"], "m", "cpu", split="test")
+    assert (meta["method"], meta["checkpoints"], meta["split"], meta["strategy"]) == ("m", ["a.pt"], "test", "bf")
+    assert meta["settings"]["strategy"] == "bf" and "depth_threshold" in meta["settings"]
+    assert finish_record(meta, False, Tally(depth_fallbacks=0))["modality"] == "rgb"
+    with caplog.at_level(logging.WARNING):
+        rec = finish_record(meta, True, Tally(depth_fallbacks=2))
+    assert (rec["modality"], rec["depth_fallbacks"]) == ("rgbd", 2) and "2 estimates kept their RGB pose" in caplog.text
