@@ -386,7 +386,7 @@ def mesh_problems(mesh: Mesh) -> list[str]:
     d = diameter(v)
     if d < METRE_SCALE_DIAMETER_MM:
         problems.append(f"metre-scale? diameter {d:.4g} mm is under {METRE_SCALE_DIAMETER_MM:g} mm (a mesh in "
-                        f"metres needs --scale 1000)")
+                        f"metres needs a scale of 1000)")
     size = v.max(0) - v.min(0)
     if size.max() > 0 and size.min() < FLAT_SIDE_RATIO * size.max():
         axis = "xyz"[int(np.argmin(size))]

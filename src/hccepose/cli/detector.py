@@ -97,7 +97,7 @@ def _predict(args: argparse.Namespace) -> int:
     from hccepose.detect.predictor import Detector, detect_split
 
     check_device(args.device)
-    check_plain_name(args.split, "--split")
+    check_plain_name(args.split, "split")
     dataset = BopDataset(args.dataset)
     detector = Detector.from_checkpoint(args.checkpoint, device=args.device, min_score=args.min_score,
                                         top_k=args.top_k, flip=args.flip)
@@ -128,7 +128,7 @@ def _eval(args: argparse.Namespace) -> int:
     from hccepose.detect.files import load_any_detections
     from hccepose.evaluate.detections import coco_box_ap, split_gt_boxes
 
-    check_plain_name(args.split, "--split")
+    check_plain_name(args.split, "split")
     dataset = BopDataset(args.dataset)
     dets = load_any_detections(args.detections, args.image_map)
     keys = _image_keys(dataset, args.split, args.targets)

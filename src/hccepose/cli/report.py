@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.split is not None:
-        check_plain_name(args.split, "--split")
+        check_plain_name(args.split, "split")
     index = write_report(args.pred_dir, scores_path=args.scores, dataset=args.dataset, split=args.split,
                          out_dir=args.out, samples=args.samples)
     print(f"report written to {index}")

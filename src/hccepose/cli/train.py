@@ -59,9 +59,9 @@ def check_args(cfg: TrainConfig) -> None:
     check_device(None if cfg.run.device == "auto" else cfg.run.device)
     if not Path(cfg.data.dataset).is_dir():
         raise FileNotFoundError(f"--dataset: no such folder: {cfg.data.dataset}")
-    check_plain_name(cfg.data.split, "--split")
+    check_plain_name(cfg.data.split, "data.split")
     if cfg.validation.val_split:
-        check_plain_name(cfg.validation.val_split, "--val-split")
+        check_plain_name(cfg.validation.val_split, "validation.val_split")
     info_path = Path(cfg.data.dataset) / "models" / "models_info.json"
     if info_path.is_file():
         infos = load_models_info(info_path)  # validated once here (diameter, sizes, symmetries)

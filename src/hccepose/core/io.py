@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from hccepose.core.errors import ConfigError
+
 #: file in a folder that the program made and may remove or refill; JSON {"made_by": ..., ...}
 OWNED_MARKER = ".hccepose-owned"
 
@@ -91,13 +93,13 @@ def atomic_save_npz(path: str | Path, compressed: bool = True, **arrays: Any) ->
 # ------------------------------------------------------------------------------------------ owned folders
 
 
-def check_plain_name(value: str, what: str) -> str:
+def check_plain_name(value: str, field: str) -> str:
     """``value`` as a single plain file/folder name (no ``/`` or ``\\``, not ``.``/``..``, not absolute, not
-    empty, no NUL); ValueError naming ``what`` (e.g. ``--split``) otherwise."""
+    empty, no NUL); ConfigError naming the setting ``field`` (e.g. ``split``) otherwise."""
     if not isinstance(value, str) or not value or value in (".", "..") or "/" in value or "\\" in value \
             or "\0" in value or os.path.isabs(value) or value != value.strip():
-        raise ValueError(f"{what}: {value!r} must be a plain name (no '/', '..', absolute path or spaces around "
-                         f"it)")
+        raise ConfigError(f"{value!r} must be a plain name (no '/', '..', absolute path or spaces around it)",
+                          field=field)
     return value
 
 
@@ -191,10 +193,10 @@ def prepare_output_folder(folder: str | Path, made_by: str, files: list[str], co
     return folder
 
 
-def check_complete(folder: str | Path, what: str) -> None:
-    """Refuse (ValueError naming the cause) a multi-file output folder that is not marked complete: its marker
-    names a completion file that is missing or lacks ``"complete": true``; a folder without a marker but with a
-    ``run.json`` needs that flag too."""
+def check_complete(folder: str | Path, field: str | None = None) -> None:
+    """Refuse (ConfigError naming the cause, and the setting ``field`` that named the folder when given) a
+    multi-file output folder that is not marked complete: its marker names a completion file that is missing or
+    lacks ``"complete": true``; a folder without a marker but with a ``run.json`` needs that flag too."""
     folder = Path(folder)
     owner = read_owner(folder)
     name = owner.get("complete_file") if owner is not None else None
@@ -205,12 +207,12 @@ def check_complete(folder: str | Path, what: str) -> None:
     path = folder / str(name)
     made_by = owner.get("made_by", "hccepose") if owner else "hccepose predict"
     if not path.is_file():
-        raise ValueError(f"{what}: {folder} is incomplete: {name} is missing (the {made_by} run that writes it "
-                         f"last was interrupted or is still running); run it again")
+        raise ConfigError(f"{folder} is incomplete: {name} is missing (the {made_by} run that writes it last "
+                          f"was interrupted or is still running); run it again", field=field)
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
-        raise ValueError(f"{what}: {path}: unreadable ({exc})") from None
+        raise ConfigError(f"{path}: unreadable ({exc})", field=field) from None
     if not (isinstance(data, dict) and data.get("complete") is True):
-        raise ValueError(f"{what}: {folder} is not marked complete ({name} has no \"complete\": true: written by "
-                         f"an interrupted or older {made_by}); run it again")
+        raise ConfigError(f"{folder} is not marked complete ({name} has no \"complete\": true: written by an "
+                          f"interrupted or older {made_by}); run it again", field=field)

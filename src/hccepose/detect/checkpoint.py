@@ -45,7 +45,7 @@ def load_detector_checkpoint(path: str | Path) -> dict[str, Any]:
     raw = read_torch_file(path, "detector checkpoint")
     if not isinstance(raw, dict) or raw.get("format") != FORMAT:
         raise ValueError(f"{path} is not a detector checkpoint (no format {FORMAT!r}; a pose network's checkpoint "
-                         f"goes to 'hccepose predict --checkpoints')")
+                         f"is for the predict command's checkpoints)")
     if raw.get("version") != VERSION:
         raise ValueError(f"{path}: detector checkpoint version {raw.get('version')!r}, this program reads {VERSION}")
     for key in ("config", "model", "step"):

@@ -74,8 +74,8 @@ class OnnxDetectorNet:
                 raise ValueError(f"format {record.get('format')!r} version {record.get('version')!r}")
             self.config = DetectorConfig.from_dict(record["config"])
         except (KeyError, TypeError, ValueError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{self.name}: not an hccepose detector export ({exc}; make one with 'hccepose "
-                             f"export --detector RUN --out FILE.onnx')") from exc
+            raise ValueError(f"{self.name}: not an hccepose detector export ({exc}; make one from a detector run "
+                             f"with the export command)") from exc
         self.metadata: dict[str, Any] = record
 
     def to(self, *args: Any, **kwargs: Any) -> OnnxDetectorNet:

@@ -17,6 +17,7 @@ from typing import Any
 
 from hccepose.bop import BopFormatError, Detection, TestTarget, load_detections
 from hccepose.bop.detections import _parse_detection
+from hccepose.core.errors import ConfigError
 
 _FILE_NAME = re.compile(r"(\d+)[/\\][a-z_]+[/\\](\d+)\.[A-Za-z]+$")
 
@@ -69,9 +70,9 @@ def load_any_detections(path: str | Path, image_map: str | Path | None = None) -
     if all(isinstance(e, dict) and "scene_id" in e for e in raw):
         return load_detections(path)
     if image_map is None:
-        raise ValueError(f"{path}: plain COCO results (no scene_id): give the image_id -> (scene_id, im_id) "
-                         f"mapping (--image-map FILE: a scene_gt_coco.json-style COCO file or "
-                         f'{{"image_id": [scene_id, im_id]}})')
+        raise ConfigError(f"{path}: plain COCO results (no scene_id): give the image_id -> (scene_id, im_id) "
+                          f"mapping: a scene_gt_coco.json-style COCO file or "
+                          f'{{"image_id": [scene_id, im_id]}}', field="image_map")
     mapping = load_image_map(image_map)
     fixed = []
     for n, e in enumerate(raw):

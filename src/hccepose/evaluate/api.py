@@ -17,6 +17,7 @@ from hccepose.bop import (
 )
 from hccepose.bop.models_dir import load_models_dir
 from hccepose.bop.targets import is_image_targets_file
+from hccepose.core.errors import MissingPathError
 from hccepose.core.io import atomic_write_json, atomic_write_text, check_complete, check_plain_name
 from hccepose.evaluate.coords import coordinate_accuracy
 from hccepose.evaluate.runner import compute_target_errors, default_targets, per_estimate_records, pose_scores
@@ -40,16 +41,16 @@ def evaluate_results(
     (recall vs threshold), ``by_visibility`` (AR parts and ADD(-S) recall per visib_fract bin) and
     ``estimates`` (per-estimate errors), which :func:`write_scores` stores beside."""
     start = time.perf_counter()
-    check_plain_name(split, "--split")
+    check_plain_name(split, "split")
     dataset = BopDataset(dataset_root)
     dataset.split(split)  # the split folder must exist
-    check_complete(Path(results_csv).parent, "--results")  # a prediction folder must be whole
+    check_complete(Path(results_csv).parent, "results")  # a prediction folder must be whole
     if coords_dir is not None:
         if not Path(coords_dir).is_dir():
-            raise FileNotFoundError(f"--coords: no such folder: {coords_dir}")
-        check_complete(Path(coords_dir).parent, "--coords")
+            raise MissingPathError(f"no such folder: {coords_dir}", field="coords")
+        check_complete(Path(coords_dir).parent, "coords")
     if segmentation_json is not None:
-        check_complete(Path(segmentation_json).parent, "--segmentation")
+        check_complete(Path(segmentation_json).parent, "segmentation")
     results = load_results_csv(results_csv)
     image_targets = _image_targets(dataset, split, targets_json)
     if targets_json and image_targets is None:

@@ -115,9 +115,9 @@ class Checkpoint(_NetworkShape):
     def from_dict(cls, raw: dict[str, Any], source: str = "checkpoint") -> Checkpoint:
         """Parse a loaded checkpoint dict (version 1 or 2). ValueError naming ``source`` when it is not one."""
         if isinstance(raw, dict) and raw.get("format") == SHARED_FORMAT:
-            raise ValueError(f"checkpoint {source}: a shared network of objects {raw.get('obj_ids')} (hccepose train "
-                             f"--shared), not one object's; read it with load_any_checkpoint (predict and the "
-                             f"Estimator take it as it is)")
+            raise ValueError(f"checkpoint {source}: a shared network of objects {raw.get('obj_ids')} (trained with "
+                             f"the shared setting), not one object's; read it with load_any_checkpoint (predict and "
+                             f"the Estimator take it as it is)")
         if not isinstance(raw, dict) or raw.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(f"checkpoint {source}: not an hccepose checkpoint (missing format tag)")
         version = raw.get("version", 1)

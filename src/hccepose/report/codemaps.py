@@ -60,7 +60,8 @@ class MapsUnavailable(Exception):
 def read_maps(pred_dir: Path, coords_file: object) -> SavedMaps:
     """The saved maps of an estimate (``coords_file`` relative to the prediction folder); MapsUnavailable."""
     if not coords_file:
-        raise MapsUnavailable("no coordinate maps saved for this estimate (predict --no-coords): no code maps")
+        raise MapsUnavailable("no coordinate maps saved for this estimate (predict ran without saving them): no "
+                              "code maps")
     npz = inside(pred_dir, coords_file)
     if npz is None:
         raise MapsUnavailable(f"coordinate maps path {str(coords_file)!r} is not a file inside the prediction "

@@ -69,8 +69,8 @@ def resolve_scores_path(pred_dir: Path, scores_path: str | Path | None) -> Path:
         if path.is_file():
             return path
     raise FileNotFoundError(
-        f"no scores file: looked for {candidates[0]} and {candidates[1]}; run `hccepose eval --out FILE` on the "
-        f"predictions first, or pass --scores FILE"
+        f"no scores file: looked for {candidates[0]} and {candidates[1]}; score the predictions with the eval "
+        f"command first (writing its scores file), or name the scores file"
     )
 
 
@@ -105,7 +105,7 @@ def load_inputs(pred_dir: str | Path, scores_path: str | Path | None = None, dat
     pred_dir = Path(pred_dir)
     if not pred_dir.is_dir():
         raise FileNotFoundError(f"prediction folder not found: {pred_dir}")
-    check_complete(pred_dir, "report")
+    check_complete(pred_dir)
     path = resolve_scores_path(pred_dir, scores_path)
     inputs = ReportInputs(pred_dir, path, read_json(path, "scores file"))
     errors_path = estimates_path(path)

@@ -45,8 +45,8 @@ MADE_BY = "hccepose report"
 def _prepare_out(inputs: ReportInputs, out_dir: str | Path | None) -> Path:
     out = Path(out_dir) if out_dir is not None else inputs.pred_dir / "report"
     if (out / "index.html").is_file() and not (out / OWNED_MARKER).is_file():
-        raise FileExistsError(f"report --out: {out} holds an index.html that hccepose did not write (no "
-                              f"{OWNED_MARKER}); refusing to overwrite it: choose another --out")
+        raise FileExistsError(f"{out} holds an index.html that hccepose did not write (no {OWNED_MARKER}); "
+                              f"refusing to overwrite it: choose another output folder for the report")
     mark_owned(out, MADE_BY)
     return out
 

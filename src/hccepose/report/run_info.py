@@ -25,11 +25,11 @@ def modality_text(run: dict | None) -> str:
     modality = (run or {}).get("modality")
     if modality == "rgbd":
         n = (run or {}).get("depth_fallbacks", 0)
-        return (f"RGB-D: poses from the RGB image and the depth image (predict --depth); {n} estimate(s) fell "
+        return (f"RGB-D: poses from the RGB image and the depth image (predict with depth); {n} estimate(s) fell "
                 f"back to their RGB pose (estimates.jsonl's depth_fallback says why)")
     if modality == "rgb":
         return "RGB only (no depth image used)"
-    return "RGB only (run.json names no modality: a prediction from before predict --depth)"
+    return "RGB only (run.json names no modality: a prediction from before predict took depth images)"
 
 
 def _fields(block: dict) -> list[list[str]]:

@@ -265,7 +265,7 @@ def section_samples(inputs: ReportInputs, out_dir: Path, samples: int) -> str:
     """The best and worst ``samples`` estimates, each in a block of pictures."""
     out = ["<h2>Best and worst estimates</h2>"]
     if samples <= 0:
-        out.append(note("samples disabled (--samples 0)."))
+        out.append(note("samples disabled (the number of samples is 0)."))
         return "\n".join(out)
     if not inputs.errors:
         out.append(note("no per-estimate errors (scores_estimates.jsonl missing or empty): no samples."))
@@ -278,7 +278,8 @@ def section_samples(inputs: ReportInputs, out_dir: Path, samples: int) -> str:
     if inputs.dataset is not None and inputs.split:
         models = Models(inputs.dataset, inputs.split)
     elif inputs.estimates is not None:
-        out.append(note("no dataset/split (give --dataset and --split, or run.json): overlays left out."))
+        out.append(note("no dataset/split (name the dataset and the split, or keep run.json beside the predictions): "
+                         "overlays left out."))
     counters: dict[str, int] = defaultdict(int)
     for kind, record in select_samples(inputs.errors, samples):
         out.append(_sample_block(inputs, kind, counters[kind], record, groups, models, out_dir))

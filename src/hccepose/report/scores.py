@@ -71,12 +71,12 @@ def section_scores(scores: dict) -> str:
     if not _present(scores, ("bop19", "AR_VSD")):
         out.append(note("VSD was not computed (no depth): AR is the mean of AR_MSSD and AR_MSPD."))
     if not _present(scores, ("segm", "AP")):
-        out.append(note("no segmentation AP (eval ran without --segmentation)."))
+        out.append(note("no segmentation AP (eval ran without the predicted masks' segmentation file)."))
     if _present(scores, ("coords",)):
         out.append("<p>Coordinate accuracy: share of predicted coordinates within p % of the diameter.</p>")
         out.append(table(["object"] + [c[0] for c in COORD_COLUMNS], _score_rows(scores, COORD_COLUMNS)))
     else:
-        out.append(note("no coordinate accuracy (eval ran without --coords)."))
+        out.append(note("no coordinate accuracy (eval ran without the coordinate maps)."))
     return "\n".join(out)
 
 

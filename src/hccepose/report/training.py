@@ -141,7 +141,7 @@ def undertrained_warning(run: TrainingRun) -> str | None:
     speed = f" ({rate:.2f} steps/s over {run.seconds / 60:.1f} min, stopped: {run.status})" if rate else ""
     return warn(f"<b>Undertrained network.</b> Training run {esc(run.run_dir)} made only {steps} steps{esc(speed)}: "
                 f"the scores in this report reflect a network that has barely started to learn, not what the "
-                f"method reaches. Train longer (more --iterations or --minutes) or faster (fewer threads on a busy "
+                f"method reaches. Train longer (more iterations or minutes) or faster (fewer threads on a busy "
                 f"machine, a GPU).")
 
 
@@ -183,7 +183,7 @@ def plot_training(run: TrainingRun, path: Path) -> Path | None:
             ax.plot(x, y, label=label)
     x, y = _series(run.val, "loss")
     if len(x):
-        ax.plot(x, y, "k--", marker="o", markersize=3, label="validation total")
+        ax.plot(x, y, color="k", linestyle="dashed", marker="o", markersize=3, label="validation total")
     _panel(ax, "loss")
     ax.legend(fontsize=8)
     ax = fig.add_subplot(2, 2, 2)
