@@ -367,7 +367,7 @@ CASES = [
     Case("detector no action", "detector", words=("ACTION",)),
     Case("detector train dataset missing", "detector train --dataset {case}/none --out {out}", words=("none",)),
     Case("detector train obj-ids 99", "detector train --dataset {base}/ds --split test --obj-ids 99 --out {out}",
-         words=("--obj-ids [99]",)),
+         words=("--obj-ids: [99]",)),
     Case("detector train iterations zero", "detector train --dataset {base}/ds --iterations 0 --out {out}",
          words=("--iterations", ">= 1")),
     Case("detector predict junk checkpoint", "detector predict --dataset {base}/ds --split test --checkpoint "
