@@ -1,10 +1,10 @@
 """The arms of the paper's ablations, fixed by the paper (nothing here is chosen on data).
 
 A *network* is one training setting (code scheme and loss weighting) over the ablation's base settings; an
-*inference* variant is one set of :class:`hccepose.config.InferenceSettings` changes; an *arm* of a study is a
-network with an inference variant. Arms that name the same network and variant share one training and one
-prediction per seed: HCCE with h3 and the default inference is the codec study's HCCE, the weighting study's
-h3 and the strategy study's bfu.
+*inference* variant is one set of :class:`hccepose.inference.settings.InferenceSettings` changes (leaf names); an
+*arm* of a study is a network with an inference variant. Arms that name the same network and variant share
+one training and one prediction per seed: HCCE with h3 and the default inference is the codec study's HCCE,
+the weighting study's h3 and the strategy study's bfu.
 
 - ``codec`` (paper Table 1, IC-BIN, ADD(-S) %): HBCE, CCE and HCCE, each with the h3 weighting (CCE has one
   level, so its weights are 1 whatever the weighting), same data, steps and seeds. The paper's ZebraPose row
