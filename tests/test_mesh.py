@@ -157,6 +157,14 @@ def test_model_info_symmetry_validation():
     np.testing.assert_array_equal(info.symmetries_continuous[0].axis, [0, 0, 1])
     with pytest.raises(ValueError, match=r"symmetries_discrete\[0\]"):
         compute_model_info(_box(), [np.diag([2.0, 1.0, 1.0, 1.0])])
+    with pytest.raises(ValueError, match=r"symmetries_discrete\[0\]: .*det = -1"):
+        compute_model_info(_box(), [np.diag([-1.0, 1.0, 1.0, 1.0])])  # a reflection
+    with pytest.raises(ValueError, match=r"symmetries_discrete\[0\]: .*bottom row"):
+        compute_model_info(_box(), [np.array([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 1]])])
+    near = np.diag([1.0, -1.0, -1.0, 1.0])
+    near[:3, :3] += 2e-5  # R as a file with 5 decimals may hold it
+    rounded = compute_model_info(_box(), [near])
+    assert len(rounded.symmetries_discrete) == 1
     with pytest.raises(ValueError, match=r"symmetries_continuous\[0\]"):
         compute_model_info(_box(), (), [{"axis": [0, 0, 0], "offset": [0, 0, 0]}])
 

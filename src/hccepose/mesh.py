@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
+from hccepose.core.geometry import rotation_problem
 from hccepose.core.io import atomic_write
 from hccepose.core.model_info import ContinuousSymmetry, ModelInfo
 
@@ -302,10 +303,10 @@ def _discrete_symmetry(s, index: int) -> np.ndarray:
     if T.size != 16:
         raise ValueError(f"symmetries_discrete[{index}]: expected a 4x4 matrix (16 numbers), got shape {T.shape}")
     T = T.reshape(4, 4)
-    R = T[:3, :3]
-    if not (np.all(np.isfinite(T)) and np.allclose(R.T @ R, np.eye(3), atol=1e-6)
-            and np.linalg.det(R) > 0 and np.allclose(T[3], [0, 0, 0, 1])):
-        raise ValueError(f"symmetries_discrete[{index}]: not a rigid transform (rotation + translation)")
+    problem = rotation_problem(T[:3, :3])
+    if not np.all(np.isfinite(T)) or problem or not np.allclose(T[3], [0, 0, 0, 1]):
+        what = f"its R is {problem}" if problem else "a rotation + translation with bottom row [0, 0, 0, 1]"
+        raise ValueError(f"symmetries_discrete[{index}]: not a rigid transform ({what})")
     return T
 
 
