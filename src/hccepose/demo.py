@@ -30,7 +30,6 @@ from pathlib import Path
 
 from hccepose.config import setting, validate
 from hccepose.core.devices import check_device
-from hccepose.core.errors import ConfigError
 from hccepose.core.io import atomic_write_json, ensure_owned_or_new, mark_owned, remove_owned
 from hccepose.core.threads import parse_threads
 from hccepose.model.checkpoint_files import LAST_CHECKPOINT
@@ -93,11 +92,7 @@ class DemoConfig:
     def __post_init__(self) -> None:
         """The fields' own limits (:func:`validate`); the thread count's form (ConfigError naming it)."""
         validate(self)
-        try:
-            parse_threads(self.threads)
-        except ValueError:
-            raise ConfigError(f"must be 'auto' or a positive integer, got {self.threads!r}",
-                              field="threads") from None
+        parse_threads(self.threads)  # ConfigError naming threads
 
 
 #: the command name in the marker of the demo's output folder (core.io.OWNED_MARKER)

@@ -121,16 +121,9 @@ class AblationConfig:
         validate(self)
         if self.iterations is not None and self.minutes is not None:
             raise ConfigError("not allowed with iterations: give the steps or the time, not both", field="minutes")
-        try:
-            parse_threads(self.threads)
-        except ValueError:
-            raise ConfigError(f"must be 'auto' or a positive integer, got {self.threads!r}", field="threads") from None
+        parse_threads(self.threads)  # ConfigError naming threads
         for name in ("train_split", "split") + (("val_split",) if self.val_split else ()):
-            try:
-                check_plain_name(getattr(self, name), name)
-            except ValueError:
-                raise ConfigError(f"{getattr(self, name)!r} must be a plain name (no '/', '..', absolute path or "
-                                  f"spaces around it)", field=name) from None
+            check_plain_name(getattr(self, name), name)  # ConfigError naming the split's field
         if self.checkpoints:
             if self.studies != ("strategy",):
                 raise ConfigError("only the strategy study runs on given networks (the codec and weighting "

@@ -136,11 +136,7 @@ class SynthConfig:
         if unknown:
             raise ConfigError(f"unknown built-in object(s) {unknown}; choose from {sorted(BUILTIN_OBJECTS)}",
                               field="objects")
-        try:
-            check_plain_name(self.split, "split")
-        except ValueError:
-            raise ConfigError(f"{self.split!r} must be a plain name, a folder like train_pbr or test (no '/', '.', "
-                              f"'..')", field="split") from None
+        check_plain_name(self.split, "split")  # a folder name like train_pbr or test (ConfigError naming split)
         lo, hi = self.targets_per_scene
         if lo > hi:
             raise ConfigError(f"must be (low, high) with 1 <= low <= high, got {self.targets_per_scene!r}",
