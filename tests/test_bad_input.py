@@ -286,7 +286,8 @@ CASES = [
     Case("export detector garbage", "export --detector {base}/junk.bin --out {case}/d.onnx", words=("junk.bin",)),
     Case("export detector int8", "export --detector {base}/junk.bin --out {case}/d.onnx --int8", words=("--int8",)),
     Case("ablate dataset missing", "ablate --dataset {case}/none --out {out}", words=("--dataset", "none")),
-    Case("ablate study unknown", "ablate --dataset {base}/ds --study codecs --out {out}", words=("--studies", "codecs")),
+    Case("ablate study unknown", "ablate --dataset {base}/ds --study codecs --out {out}",
+         words=("--studies", "codecs")),
     Case("ablate no training split", "ablate --dataset {base}/ds --out {out}", words=("--train-split", "train_pbr")),
     Case("ablate checkpoints beyond strategy", "ablate --dataset {base}/ds --train-split test --val-split none "
          "--study codec --checkpoints {base}/junk.bin --out {out}", words=("--checkpoints", "strategy study")),
