@@ -108,7 +108,7 @@ def score(args: argparse.Namespace, checkpoints: list, out: Path) -> dict:
     from hccepose.inference.predict import predict_split
 
     summary = predict_split(PredictConfig(dataset=args.data, split=args.score_split, checkpoints=checkpoints, out=out,
-                                          gt_boxes=True, threads=str(args.threads), progress=False, save_coords=False))
+                                          gt_boxes=True, threads=str(args.threads), progress=False, coords=False))
     scores = evaluate_results(args.data, args.score_split, summary.results_csv, progress=False)
     per = {obj: {"AR": round(b["bop19"]["AR"], 4), "ADD_S": round(b["add_s"]["recall_0.1d"], 4)}
            for obj, b in sorted(scores["per_object"].items(), key=lambda kv: int(kv[0]))}

@@ -250,7 +250,7 @@ def accuracy(args: argparse.Namespace, onnx_bytes: bytes, int8_static: bytes) ->
                                 runtime="onnxruntime", seed=args.seed)
             summary = predict_split(PredictConfig(dataset=args.dataset, split=args.split, checkpoints=[args.checkpoint],
                                                   out=Path(tmp) / name, gt_boxes=True, progress=False,
-                                                  save_coords=False, threads=str(args.threads)), est)
+                                                  coords=False, threads=str(args.threads)), est)
             scores = evaluate_results(args.dataset, args.split, summary.results_csv, with_vsd=False, progress=False)
             out[name] = {k: round(v, 4) for k, v in scores["add_s"].items()}
     for name in models:

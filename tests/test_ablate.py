@@ -154,7 +154,7 @@ def test_strategy_variants_share_the_network_and_differ_in_one_setting(dataset, 
     # the estimator that kept the network outputs gave what a fresh one gives for the last variant
     ckpt = out / "networks" / "hcce-h3" / "seed0" / "last.pt"
     fresh = predict_split(PredictConfig(dataset=dataset, checkpoints=[ckpt], out=tmp_path / "fresh", gt_boxes=True,
-                                        threads="1", save_coords=False, progress=False),
+                                        threads="1", coords=False, progress=False),
                           Estimator.from_checkpoints([ckpt], threshold_output_px=3.0))
     ours = load_results_csv(pred / "thr3" / "seed0" / "predictions" / fresh.results_csv.name)
     theirs = load_results_csv(fresh.results_csv)

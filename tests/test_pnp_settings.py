@@ -112,7 +112,7 @@ def test_predict_writes_a_low_confidence_pose_unless_told_to_drop_it(exact_case,
     est = Estimator([net], seed=0, min_confidence=min(1.0, good.confidence + 0.01))
     out = tmp_path / "pred"
     summary = predict_image(image, K, [BoxDetection(1, tuple(box), 0.9)],
-                            PredictConfig(out=out, save_coords=False, drop_low_confidence=drop), est)
+                            PredictConfig(out=out, coords=False, drop_low_confidence=drop), est)
     rows = load_results_csv(summary.results_csv)
     (record,) = [json.loads(line) for line in (out / "estimates.jsonl").read_text().splitlines()]
     assert record["low_confidence"] and not record["success"]

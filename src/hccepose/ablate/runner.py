@@ -217,7 +217,7 @@ def _predict_stage(cfg: AblationConfig, estimator, checkpoint: Path, pred_dir: P
     t0 = time.perf_counter()
     boxes = {"detections": cfg.detections} if cfg.detections else {"gt_boxes": True}
     pred = predict_split(PredictConfig(dataset=cfg.dataset, split=cfg.split, checkpoints=(str(checkpoint),),
-                                       out=pred_dir / "predictions", save_coords=False, progress=cfg.progress,
+                                       out=pred_dir / "predictions", coords=False, progress=cfg.progress,
                                        threads=cfg.threads, device=device, **boxes), estimator)
     t1 = time.perf_counter()
     dataset = BopDataset(cfg.dataset)

@@ -3,7 +3,7 @@
 Boxes: ``--gt-boxes`` (the oracle), ``--detections FILE``, or ``--detector RUN`` (the detector runs here, image by
 image, before the pose networks). Every flag but the image mode's inputs (``--image``, ``--K``, ``--boxes``) is
 generated from :class:`hccepose.inference.config.PredictConfig` (its inference settings' too: ``--strategy``,
-``--iterations``, ``--threshold-px``, ...); ``--no-coords`` is also ``--no-save-coords``."""
+``--iterations``, ``--threshold-px``, ...); ``--no-coords`` skips the coordinate maps."""
 
 from __future__ import annotations
 
@@ -26,8 +26,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     for action in parser._actions:
         if any(option in REQUIRED for option in action.option_strings):
             action.required = True
-    parser.add_argument("--no-coords", dest="save_coords", action="store_false", default=None,
-                        help="the same as --no-save-coords (its older name), in split and --image mode")
     parser.add_argument("--image", help="single-image mode: an image file")
     parser.add_argument("--K", help="single-image mode: fx,fy,cx,cy")
     parser.add_argument("--boxes", help="single-image mode: JSON list of {obj_id, bbox, score}")

@@ -54,8 +54,8 @@ class PredictConfig:
     drop_low_confidence: bool = setting(False, help="leave poses below min_confidence out of the results CSV (by "
                                                     "default they are written with their low score; "
                                                     "estimates.jsonl flags them either way)")
-    save_coords: bool = setting(True, help="save the coordinate maps (OUT/coords/*.npz: what eval's coordinate "
-                                           "scores and the report's code maps read)")
+    coords: bool = setting(True, help="save the coordinate maps (OUT/coords/*.npz: what eval's coordinate "
+                                      "scores and the report's code maps read)")
     max_images: int | None = setting(None, help="process at most this many images (default all)", min=1)
     threads: str = setting("auto", help="CPU threads: auto (the faster of torch's count and one, measured from "
                                         "image to image) or a fixed count")

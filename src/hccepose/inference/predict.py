@@ -103,7 +103,7 @@ def predict_split(cfg: PredictConfig, estimator: Estimator | None = None) -> Pre
         log.warning("no image of split %s has a target of the checkpoints' objects %s: 0 images to process",
                     cfg.split, estimator.obj_ids)
     images = images[:cfg.max_images] if cfg.max_images is not None else images
-    writer = PredictionWriter(Path(cfg.out), save_coords=cfg.save_coords, csv_name=run.csv_name,
+    writer = PredictionWriter(Path(cfg.out), save_coords=cfg.coords, csv_name=run.csv_name,
                               drop_low_confidence=cfg.drop_low_confidence)
     tally = predict_images(cfg, estimator, source, run.split, images, targets, writer)
     meta = run_metadata(estimator, checkpoints, cfg.results_method(), cfg.device, dataset=cfg.dataset,
@@ -300,7 +300,7 @@ def predict_image(image_path: str | Path, K: np.ndarray, boxes: Sequence[BoxDete
     if unknown:
         log.warning("%d of %d boxes are of objects %s that no checkpoint covers (checkpoints: %s); they are "
                     "ignored", sum(b.obj_id in unknown for b in boxes), len(boxes), unknown, estimator.obj_ids)
-    writer = PredictionWriter(Path(cfg.out), save_coords=cfg.save_coords, csv_name=csv_name,
+    writer = PredictionWriter(Path(cfg.out), save_coords=cfg.coords, csv_name=csv_name,
                               drop_low_confidence=cfg.drop_low_confidence)
     start = time.perf_counter()
     estimates: list[PoseEstimate] = estimator.estimate(image, K, boxes)
