@@ -6,30 +6,20 @@ light (no numpy-heavy modules, no torch)."""
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from hccepose.core.lazy import lazy_exports
 
 __version__ = "0.1.0"
 
-#: the names exported lazily, with the module that defines each
-_LAZY = {
-    "Estimator": "hccepose.inference.estimator",
-    "PoseEstimate": "hccepose.inference.poses",
-    "InferenceSettings": "hccepose.inference.settings",
-    "PredictConfig": "hccepose.inference.config",
-    "PnPSettings": "hccepose.pnp.settings",
-    "RGBDSettings": "hccepose.rgbd.settings",
+#: public name -> the submodule defining it, imported on first use
+_EXPORTS = {
+    "Estimator": "inference.estimator",
+    "PoseEstimate": "inference.poses",
+    "InferenceSettings": "inference.settings",
+    "PredictConfig": "inference.config",
+    "PnPSettings": "pnp.settings",
+    "RGBDSettings": "rgbd.settings",
 }
 
-__all__ = ["Estimator", "InferenceSettings", "PnPSettings", "PoseEstimate", "PredictConfig", "RGBDSettings",
-           "__version__"]
+__all__ = [*sorted(_EXPORTS), "__version__"]
 
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'hccepose' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(__all__)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
