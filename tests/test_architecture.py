@@ -75,6 +75,7 @@ RECORDS = [
     (["synth"], "hccepose.synth.generate:SynthConfig"),
     (["demo"], "hccepose.demo:DemoConfig"),
     (["ablate"], "hccepose.ablate.runner:AblationConfig"),
+    (["detector", "train"], "hccepose.train.config:DetectorTrainConfig"),
 ]
 
 
