@@ -168,17 +168,21 @@ class Estimator:
         return [d for d in self.detector.detect(check_image(image_rgb)) if d.obj_id in self.networks]
 
     def estimate(self, image_rgb: np.ndarray, K: np.ndarray, detections: Sequence[BoxDetection] | None = None,
-                 image_mask: bool = True, depth: np.ndarray | None = None) -> list[PoseEstimate]:
+                 image_mask: bool = True, depth: np.ndarray | None = None,
+                 priors: Sequence[tuple[np.ndarray, np.ndarray] | None] | None = None) -> list[PoseEstimate]:
         """Poses for the detections whose object has a network (others are ignored), in detection order. With no
         ``detections``, the estimator's detector gives them (:meth:`detect`). ``depth``: the registered depth
         image (H, W) in mm (0 = no measurement) for the RGB-D path (ValueError when its size is not the
-        image's)."""
+        image's). ``priors``: one pose (R, t) or None per detection, each the PnP's first hypothesis
+        (:func:`hccepose.pnp.solve_pose`'s ``prior``; a tracker's predicted pose) and, with depth, the RGB-D
+        path's start when the PnP finds no pose."""
         return self.estimate_batch([image_rgb], [K], None if detections is None else [detections], image_mask,
-                                   None if depth is None else [depth])[0]
+                                   None if depth is None else [depth], None if priors is None else [priors])[0]
 
     def estimate_batch(self, images: Sequence[np.ndarray], Ks: Sequence[np.ndarray],
                        detections: Sequence[Sequence[BoxDetection] | None] | None = None,
-                       image_mask: bool = True, depths: Sequence[np.ndarray | None] | None = None
+                       image_mask: bool = True, depths: Sequence[np.ndarray | None] | None = None,
+                       priors: Sequence[Sequence[tuple[np.ndarray, np.ndarray] | None] | None] | None = None
                        ) -> list[list[PoseEstimate]]:
         """:meth:`estimate` of several images at once: per object, the crops of all images go through its network
         together (at most ``max_batch`` per call), then the PnP of every instance (``pnp_threads`` at a time, a
@@ -197,6 +201,8 @@ class Estimator:
                 chunk = items[start:start + self.max_batch]
                 net = self.networks[dets[chunk[0][0]][chunk[0][1]].obj_id]
                 ready = self._network_stage(net, images, Ks, dets, chunk, image_mask, depth_list)
+                for job in ready:
+                    job.prior = _prior(priors, job.image, job.index)
                 jobs.extend(ready)
                 pending.extend(self._start_pnp(ready))  # with PnP threads: solved while the next network call runs
         out: list[dict[int, PoseEstimate]] = [{} for _ in images]
@@ -338,15 +344,17 @@ class Estimator:
         grid, threshold_px = crop_pixel_grid(crop, net.output_size), self.inlier_threshold(crop, net.output_size)
         pnp = solve_pose(dec.mask[b], dec.front_xyz[b], dec.back_xyz[b], grid, job.K, strategy=s.strategy,
                          iterations=s.iterations, threshold_px=threshold_px, rng=s.seed,
-                         refine_error=s.refine_error, scoring=s.scoring, min_confidence=s.min_confidence)
+                         refine_error=s.refine_error, scoring=s.scoring, min_confidence=s.min_confidence,
+                         prior=job.prior)
         t5 = time.perf_counter()
         R, t, success, confidence, modality, fallback, depth_ms = pnp.R, pnp.t, pnp.success, pnp.confidence, \
             "rgb", "", {}
         shape = job.image_shape or (job.depth.shape if job.depth is not None else None)
         full_mask = crop_mask_to_image(dec.mask[b], crop, shape) if shape is not None else None
         if job.depth is not None:
+            start = job.prior if job.prior is not None and not is_pose(R, t) else (R, t)  # ICP's warm start
             t6 = time.perf_counter()
-            res = self._depth_stage(job, grid, threshold_px, R, t, success, full_mask)
+            res = self._depth_stage(job, grid, threshold_px, *start, success, full_mask)
             depth_ms = {"depth": (time.perf_counter() - t6) * 1e3}
             if res.modality == "rgbd":
                 R, t, success, confidence, modality = res.R, res.t, res.success, res.confidence, "rgbd"
@@ -363,6 +371,13 @@ class Estimator:
             timings_ms={**job.shared_ms, "pnp": (t5 - t4) * 1e3, **depth_ms}, modality=modality,
             depth_fallback=fallback,
         )
+
+
+def _prior(priors, image: int, index: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The prior pose of detection ``index`` of image ``image`` (None without one)."""
+    if priors is None or priors[image] is None:
+        return None
+    return priors[image][index]
 
 
 def _placed(net: ObjectNetwork, runtime: str, device: str, threads: int | None) -> ObjectNetwork:

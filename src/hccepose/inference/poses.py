@@ -53,6 +53,7 @@ class PoseEstimate:
     timings_ms: dict[str, float] = field(default_factory=dict)
     modality: str = "rgb"  # "rgbd" when a depth image set the pose
     depth_fallback: str = ""  # why a depth image given was not used for this pose
+    track_id: int | None = None  # the Tracker's id of the instance (None from the per-frame Estimator)
 
     @property
     def has_pose(self) -> bool:
@@ -82,6 +83,7 @@ class PnPJob:
     batch_index: int
     shared_ms: dict[str, float]
     depth: np.ndarray | None = None
+    prior: tuple[np.ndarray, np.ndarray] | None = None  # the PnP's first hypothesis (a tracker's pose)
 
 
 def check_image(image: np.ndarray) -> np.ndarray:

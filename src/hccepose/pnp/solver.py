@@ -147,14 +147,17 @@ def solve_pose(
     scoring: str = "marginal",
     stop_probability: float = 1.0,
     min_confidence: float = MIN_CONFIDENCE,
+    prior: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> PnPResult:
     """Pose (R, t) of the object from predicted front/back coordinates with the constrained RANSAC-PnP.
 
     ``mask`` (H, W) bool, ``front_xyz``/``back_xyz`` (H, W, 3) object frame mm, ``pixel_uv`` (H, W, 2) image
     point of every crop pixel, ``K`` (3, 3) of the full image. ``iterations``: the most hypotheses;
     ``stop_probability``: the adaptive search's confidence (1, the default, draws all ``iterations``; 0.99
-    stops once an all-inlier sample is that likely). See the module docstring
-    for the method.
+    stops once an all-inlier sample is that likely). ``prior``: a pose (R (3, 3), t (3,) mm) scored before the
+    minimal sets as one more hypothesis (a tracker's previous or predicted pose): the search keeps it unless a
+    minimal set scores higher, and the refinement starts from the winner. None (the default) leaves the search
+    as it is. See the module docstring for the method.
     """
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
@@ -173,6 +176,7 @@ def solve_pose(
     if not 0.0 <= min_confidence <= 1.0:
         raise ValueError(f"min_confidence must be in [0, 1], got {min_confidence}")
     mask, front_xyz, back_xyz, pixel_uv, K = _check_inputs(mask, front_xyz, back_xyz, pixel_uv, K)
+    prior = _check_prior(prior)
     rng = as_rng(rng)
     corr = dense_correspondences(mask, front_xyz, back_xyz, pixel_uv, strategy, rng=rng)
     info = dict(n_pixels=corr.n_pixels, n_correspondences=corr.n_correspondences, n_scored=corr.score_xyz.shape[0])
@@ -183,13 +187,13 @@ def solve_pose(
     hyp = sample_hypotheses(corr, int(iterations), rng)
     xyz, uv = np.ascontiguousarray(corr.score_xyz), np.ascontiguousarray(corr.score_uv)
     if scoring == "count":
-        found = _search_count(hyp, K, xyz, uv, threshold_px, minimal_solver, info)
+        found = _search_count(hyp, K, xyz, uv, threshold_px, minimal_solver, info, prior)
     else:
         sub = np.sort(rng.choice(len(xyz), SUBSET_POINTS, replace=False)) if len(xyz) > SUBSET_POINTS \
             else np.arange(len(xyz))
         scored = sub[::2] if len(sub) >= 2 * MIN_SET else sub
         found = _search_marginal(hyp, K, np.ascontiguousarray(xyz[scored]), np.ascontiguousarray(uv[scored]),
-                                 threshold_px, minimal_solver, stop_probability, info)
+                                 threshold_px, minimal_solver, stop_probability, info, prior)
     if found is None:
         return _fail(f"all {info['hypotheses']} minimal samples were degenerate or unsolvable", strategy, **info)
     R, t = found
@@ -213,10 +217,30 @@ def solve_pose(
     return PnPResult(True, R, t, n_in, conf, "", strategy, inlier_mask=inl, **info)
 
 
-def _search_count(hyp: Hypotheses, K, xyz, uv, threshold_px, solver, info) -> tuple[np.ndarray, np.ndarray] | None:
-    """The first round's search: all hypotheses, ranked by the inlier count at ``threshold_px``."""
+def _check_prior(prior) -> tuple[np.ndarray, np.ndarray] | None:
+    """``prior`` as float64 (R (3, 3), t (3,)); None stays None; ValueError for another shape; a prior that is
+    not finite (a track's "no pose") is dropped."""
+    if prior is None:
+        return None
+    try:
+        R, t = (np.asarray(a, dtype=np.float64) for a in prior)
+    except (TypeError, ValueError):
+        raise ValueError("prior must be a pair (R, t)") from None
+    if R.shape != (3, 3) or t.reshape(-1).shape != (3,):
+        raise ValueError(f"prior must be R (3, 3) and t (3,), got shapes {R.shape} and {t.shape}")
+    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
+        return None
+    return R, t.reshape(3)
+
+
+def _search_count(hyp: Hypotheses, K, xyz, uv, threshold_px, solver, info,
+                  prior=None) -> tuple[np.ndarray, np.ndarray] | None:
+    """The first round's search: all hypotheses (and the ``prior`` pose, last), ranked by the inlier count at
+    ``threshold_px``."""
     Rs, ts = solve_minimal(hyp, K, solver)
     info["hypotheses"], info["valid_hypotheses"] = int(hyp.rows.shape[0]), int(Rs.shape[0])
+    if prior is not None:
+        Rs, ts = np.concatenate([Rs, prior[0][None]]), np.concatenate([ts, prior[1][None]])
     if Rs.shape[0] == 0:
         return None
     counts = count_inliers(Rs, ts, K, xyz, uv, threshold_px)
@@ -226,13 +250,16 @@ def _search_count(hyp: Hypotheses, K, xyz, uv, threshold_px, solver, info) -> tu
 
 
 def _search_marginal(hyp: Hypotheses, K, xyz, uv, threshold_px, solver, stop_probability,
-                     info) -> tuple[np.ndarray, np.ndarray] | None:
+                     info, prior=None) -> tuple[np.ndarray, np.ndarray] | None:
     """The minimal sets solved and scored by the marginalised score in batches of ``BATCH`` (in drawing order)
-    until the adaptive stop or the last batch."""
+    until the adaptive stop or the last batch; the ``prior`` pose, scored first, is the best until beaten."""
     taus = threshold_px * TAU_LADDER
     total = len(hyp)
     best_score, best_count, drawn, valid = -1.0, 0, 0, 0
     found = None
+    if prior is not None:
+        scores, counts = marginal_scores(prior[0][None], prior[1][None], K, xyz, uv, taus, threshold_px)
+        best_score, best_count, found = float(scores[0]), int(counts[0]), (prior[0].copy(), prior[1].copy())
     while drawn < total:
         Rs, ts = solve_minimal(hyp.batch(drawn, drawn + BATCH), K, solver)
         drawn = min(drawn + BATCH, total)
