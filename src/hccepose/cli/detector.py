@@ -48,7 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "test_targets_bop19.json's inst_count, best first")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N [cpu]")
 
-    e = sub.add_parser("eval", help="COCO box AP / AP50 / AP75 of a detection file, overall and per object")
+    e = sub.add_parser("eval", help="BOP 2D detection (and, with masks, segmentation) AP / AP50 / AP75 of a "
+                                     "detection file, overall and per object")
     e.add_argument("--dataset", required=True)
     e.add_argument("--split", required=True)
     e.add_argument("--detections", required=True, help="BOP 2023 detection JSON, or plain COCO results")
@@ -126,14 +127,13 @@ def _eval(args: argparse.Namespace) -> int:
     from hccepose.bop import BopDataset
     from hccepose.core.io import atomic_write_json, check_plain_name
     from hccepose.detect.files import load_any_detections
-    from hccepose.evaluate.detections import coco_box_ap, split_gt_boxes
+    from hccepose.evaluate.detections import detection_scores
 
     check_plain_name(args.split, "split")
     dataset = BopDataset(args.dataset)
     dets = load_any_detections(args.detections, args.image_map)
     keys = _image_keys(dataset, args.split, args.targets)
-    gt = split_gt_boxes(dataset.split(args.split), args.obj_ids, args.min_visib, keys)
-    scores = coco_box_ap(gt, dets, args.obj_ids).to_dict()
+    scores = detection_scores(dataset.split(args.split), dets, keys, args.obj_ids, args.min_visib)
     scores["detections_file"] = str(args.detections)
     if args.out:
         atomic_write_json(args.out, scores)

@@ -21,7 +21,6 @@ from hccepose.core.errors import MissingPathError
 from hccepose.core.io import atomic_write_json, atomic_write_text, check_complete, check_plain_name
 from hccepose.evaluate.coords import coordinate_accuracy
 from hccepose.evaluate.runner import compute_target_errors, default_targets, per_estimate_records, pose_scores
-from hccepose.evaluate.segmentation import segmentation_ap
 
 
 def evaluate_results(
@@ -35,11 +34,12 @@ def evaluate_results(
     progress: bool = True,
 ) -> dict:
     """Scores with keys bop19.{AR, AR_VSD, AR_MSSD, AR_MSPD}, add_s.{recall_0.1d, auc}, adi.{...},
-    coords.{front_2, ..., back_10}, segm.AP, each block also under per_object[obj_id]; bop24.{mAP_MSSD, mAP_MSPD,
-    bop24_mAP} (the 6D detection task) when ``targets_json`` is a test_targets_bop24.json, or without
-    ``targets_json`` when the dataset's test_targets_bop24.json lists this split's scenes; plus ``curves``
-    (recall vs threshold), ``by_visibility`` (AR parts and ADD(-S) recall per visib_fract bin) and
-    ``estimates`` (per-estimate errors), which :func:`write_scores` stores beside."""
+    coords.{front_2, ..., back_10}, segm.{AP, AP50, AP75} and bbox.{AP, ..., box_type} (BOP's 2D tasks, of the
+    segmentation file's masks and boxes: :func:`scores_2d`), each block also under per_object[obj_id];
+    bop24.{mAP_MSSD, mAP_MSPD, bop24_mAP} (the 6D detection task) when ``targets_json`` is a
+    test_targets_bop24.json, or without ``targets_json`` when the dataset's test_targets_bop24.json lists this
+    split's scenes; plus ``curves`` (recall vs threshold), ``by_visibility`` (AR parts and ADD(-S) recall per
+    visib_fract bin) and ``estimates`` (per-estimate errors), which :func:`write_scores` stores beside."""
     start = time.perf_counter()
     check_plain_name(split, "split")
     dataset = BopDataset(dataset_root)
@@ -76,10 +76,10 @@ def evaluate_results(
         for obj, block in coords["per_object"].items():
             scores["per_object"].setdefault(obj, {})["coords"] = block
     if segmentation_json is not None:
-        segm = segmentation_ap(dataset, split, load_detections(segmentation_json), targets)
-        scores["segm"] = {"AP": segm["AP"]}
-        for obj, ap in segm["per_object"].items():
-            scores["per_object"].setdefault(obj, {})["segm"] = {"AP": ap}
+        scores.update(scores_2d(dataset, split, load_detections(segmentation_json), targets))
+        for key in ("segm", "bbox"):
+            for obj, block in scores.get(key, {}).get("per_object", {}).items():
+                scores["per_object"].setdefault(obj, {})[key] = {"AP": block["AP"]}
     scores["meta"] = {
         "dataset": str(dataset_root),
         "split": split,
@@ -89,6 +89,20 @@ def evaluate_results(
         "eval_seconds": round(time.perf_counter() - start, 3),
     }
     return scores
+
+
+def scores_2d(dataset: BopDataset, split: str, detections: list, targets: list) -> dict:
+    """BOP's 2D segmentation and detection scores of the predicted masks and their boxes on the targets' images
+    and objects (:func:`hccepose.evaluate.detections.detection_scores`, the figures ``hccepose detector eval``
+    gives for the same file): ``segm`` {AP, AP50, AP75, n_gt, per_object} and ``bbox`` {AP, AP50, AP75,
+    box_type "modal", ..., bbox_amodal, bbox_visib}."""
+    from hccepose.evaluate.detections import detection_scores
+
+    images = sorted({(t.scene_id, t.im_id) for t in targets})
+    two_d = detection_scores(dataset.split(split), detections, images, sorted({t.obj_id for t in targets}),
+                             with_segm=True)
+    segm = two_d.pop("segm")
+    return {"segm": segm, "bbox": two_d}
 
 
 def _image_targets(dataset: BopDataset, split: str, targets_json: str | Path | None) -> list[ImageTarget] | None:

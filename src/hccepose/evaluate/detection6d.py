@@ -4,9 +4,9 @@ The rules, as the bop_toolkit's ``eval_bop24_pose.py`` / ``score.calc_pose_detec
 the identities of the objects in a test image are not given, so every GT instance of the image counts; at most
 100 estimates per image (the highest scored) are kept. Per object and threshold, estimates are matched per image
 greedily by decreasing score, each to the unmatched GT of its object with the lowest error below the threshold.
-An estimate matched to a GT under 10 % visible is ignored (neither true nor false positive), and such GTs are not
-in the recall's denominator. (The toolkit's code, as we read it, leaves a matched one in the denominator, so that
-a perfect estimate of a hidden instance lowers the recall below 1; we follow the rule, not that.) AP is COCO's
+An estimate matched to a GT under 10 % visible is dropped (neither true nor false positive), and such GTs are not
+in the recall's denominator, matched or not: the toolkit's ``calc_pose_detection_scores`` drops those matches
+and counts only the GTs at or above 10 % visible, and so do we (the scores agree). AP is COCO's
 101-point interpolated precision; mAP of an error type = the mean over objects with GT instances of the mean AP
 over its thresholds (MSSD 0.05 ... 0.50 x diameter, MSPD 5 ... 50 px x 640 / width); ``bop24_mAP`` = the mean
 of the MSSD and MSPD mAPs.

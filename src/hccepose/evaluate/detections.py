@@ -1,6 +1,11 @@
 """COCO box AP of 2D detections on a BOP split (pycocotools), overall and per object.
 
-The ground truth is every GT instance's ``bbox_visib`` (scene_gt_info) of the evaluated objects; instances
+:func:`detection_scores` is what ``hccepose detector eval`` and the demo report: BOP's 2D detection task
+(:mod:`hccepose.evaluate.coco2d`: modal boxes of the visible masks at the top level, ``box_type`` naming them;
+``bbox_amodal`` and, for detections with masks, ``segm`` beside) and, as ``bbox_visib``, the earlier figure below.
+
+:func:`coco_box_ap` (the ``bbox_visib`` figure): the ground truth is every GT instance's ``bbox_visib``
+(scene_gt_info, no + 1 in the width) of the evaluated objects; instances
 visible less than ``min_visib_fract`` (BOP: 0.1) are marked ``iscrowd``, so that a detection on them is neither
 a hit nor a false positive. Detections of other objects, or on images outside the evaluated set, are skipped
 with one logged warning giving their count. AP is the mean over IoU 0.50:0.95 (COCO's 101-point precision,
@@ -50,6 +55,29 @@ class GTImage:
     boxes: list[tuple[float, float, float, float]]
     obj_ids: list[int]
     ignored: list[bool]
+
+
+def detection_scores(split: BopSplit, detections: Sequence[Detection], images: Iterable[tuple[int, int]],
+                     obj_ids: Sequence[int] | None = None, min_visib_fract: float = 0.1,
+                     with_segm: bool | None = None) -> dict:
+    """BOP 2D detection scores of ``detections`` on ``images``: AP / AP50 / AP75 / per_object / n_gt of the modal
+    boxes (``box_type`` "modal"), n_images, n_detections, skipped; ``bbox_amodal`` (with ``mask/``), ``segm`` (for
+    detections with masks, or ``with_segm``) and ``bbox_visib`` (:func:`coco_box_ap` against scene_gt_info's
+    ``bbox_visib``)."""
+    from hccepose.evaluate.coco2d import bop_2d_scores
+
+    images = sorted(set(images))
+    old = coco_box_ap(split_gt_boxes(split, obj_ids, min_visib_fract, images), detections, obj_ids).to_dict()
+    cats = [int(c) for c in old["per_object"]]
+    bop = bop_2d_scores(split, detections, images, cats, min_visib_fract, with_segm)
+    modal = bop.pop("bbox_modal")
+    out = {"AP": modal["AP"], "AP50": modal["AP50"], "AP75": modal["AP75"], "box_type": "modal",
+           "n_images": len(images), "n_gt": modal["n_gt"], "n_ignored": modal["n_ignored"],
+           "n_detections": modal["n_detections"], "per_object": modal["per_object"], "skipped": old["skipped"]}
+    for key, block in bop.items():
+        out[key] = {k: block[k] for k in ("AP", "AP50", "AP75", "n_gt", "per_object")}
+    out["bbox_visib"] = {k: old[k] for k in ("AP", "AP50", "AP75", "n_gt", "per_object")}
+    return out
 
 
 def split_gt_boxes(split: BopSplit, obj_ids: Sequence[int] | None = None, min_visib_fract: float = 0.1,
