@@ -193,7 +193,7 @@ def detect_and_score(cfg: DemoConfig, dataset: Path, detector_dir: Path, out_fil
     its COCO box AP there and (apart: timings are not scores) its time per image."""
     from hccepose.bop import BopDataset, save_detections
     from hccepose.detect.predictor import Detector, detect_split
-    from hccepose.evaluate.detections import coco_box_ap, split_gt_boxes
+    from hccepose.evaluate.detections import detection_scores
     from hccepose.evaluate.runner import default_targets
 
     bop = BopDataset(dataset)
@@ -202,7 +202,7 @@ def detect_and_score(cfg: DemoConfig, dataset: Path, detector_dir: Path, out_fil
     detector = Detector.from_checkpoint(detector_dir, device=cfg.device, flip=cfg.detector_flip)
     dets, empty = detect_split(detector, split, keys)
     save_detections(out_file, dets)
-    scores = coco_box_ap(split_gt_boxes(split, None, 0.1, keys), dets).to_dict()
+    scores = detection_scores(split, dets, keys)
     return {**scores, "images": len(keys), "images_without_detections": empty}, \
         {"median_ms_per_image": median_image_ms(dets)}
 
