@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hccepose.pnp import solve_pose
-from tests.test_pnp import HALF, K, R0, T0, angle_deg, box_maps, rot
+from tests.test_pnp import HALF, R0, T0, K, angle_deg, box_maps, rot
 
 
 @pytest.fixture(scope="module")

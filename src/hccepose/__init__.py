@@ -18,6 +18,7 @@ _EXPORTS = {
     "PredictConfig": "inference.config",
     "PnPSettings": "pnp.settings",
     "RGBDSettings": "rgbd.settings",
+    "Tracker": "inference.tracker",
 }
 
 __all__ = [*sorted(_EXPORTS), "__version__"]
