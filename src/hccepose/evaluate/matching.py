@@ -36,6 +36,7 @@ class TargetErrors:
     adi: np.ndarray | None = None
     gt_ids: list[int] = field(default_factory=list)
     gt_visib: list[float] = field(default_factory=list)  # visib_fract (scene_gt_info) of each GT column
+    est_poses: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # (R, t) of each row
 
 
 def matched_columns(errors: np.ndarray, threshold: float) -> np.ndarray:
@@ -58,19 +59,28 @@ def greedy_match(errors: np.ndarray, threshold: float) -> int:
     return int(matched_columns(errors, threshold).sum())
 
 
-def assigned_errors(errors: np.ndarray, n_gt: int) -> np.ndarray:
-    """Per valid GT, the error of the estimate assigned to it by greedy matching without a threshold
-    (estimates by decreasing score, each to its lowest-error unmatched GT); inf where none is assigned."""
-    out = np.full(n_gt, np.inf)
-    if errors.size == 0:
-        return out
+def assignment(errors: np.ndarray, n_gt: int) -> np.ndarray:
+    """Greedy matching without a threshold: estimates (rows, by decreasing score) each take the unmatched GT
+    column with the lowest finite error. Returns, per row, its column (-1: none left)."""
+    cols = np.full(errors.shape[0] if errors.ndim == 2 else 0, -1, dtype=int)
     taken = np.zeros(n_gt, dtype=bool)
-    for row in errors:
+    if errors.size == 0:
+        return cols
+    for i, row in enumerate(errors):
         candidates = np.where(taken, np.inf, row)
         best = int(np.argmin(candidates))
         if np.isfinite(candidates[best]):
             taken[best] = True
-            out[best] = candidates[best]
+            cols[i] = best
+    return cols
+
+
+def assigned_errors(errors: np.ndarray, n_gt: int) -> np.ndarray:
+    """Per valid GT, the error of the estimate assigned to it by :func:`assignment`; inf where none is."""
+    out = np.full(n_gt, np.inf)
+    for i, j in enumerate(assignment(errors, n_gt)):
+        if j >= 0:
+            out[j] = errors[i, j]
     return out
 
 

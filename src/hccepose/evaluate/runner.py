@@ -156,6 +156,7 @@ def compute_target_errors(
                 vsd=vsd,
                 gt_ids=[g[0] for g in gts],
                 gt_visib=[float(g[2].visib_fract) for g in gts],
+                est_poses=[(np.asarray(e.R, float), np.asarray(e.t, float)) for e in ests],
                 **tables,
             )
         )
@@ -197,19 +198,28 @@ def pose_scores(targets: Sequence[matching.TargetErrors], with_vsd: bool = True)
 
 
 def per_estimate_records(targets: Sequence[matching.TargetErrors]) -> list[dict]:
-    """One record per kept estimate: ids, score, and its errors against its lowest-MSSD GT instance and that
-    instance's visib_fract (for picking the best and worst estimates in a report)."""
+    """One record per kept estimate: ids, score, rank, its pose (``R`` row-major, ``t`` mm) and the GT instance
+    the evaluator matched it to (``gt_id``: greedy matching on MSSD by decreasing score, each estimate to its
+    lowest-error unmatched GT instance, :func:`matching.assignment`; ``matched`` false and ``gt_id`` None when no
+    instance was left, the errors then against the closest one), its errors against that instance and the
+    instance's visib_fract (for the report's samples)."""
     records = []
     for t in targets:
+        cols = matching.assignment(t.mssd, t.mssd.shape[1])
         for i, score in enumerate(t.scores):
             if t.mssd.shape[1] == 0:
                 continue
-            j = int(np.argmin(t.mssd[i]))
+            matched = bool(cols[i] >= 0)
+            j = int(cols[i]) if matched else int(np.argmin(t.mssd[i]))
+            pose = t.est_poses[i] if i < len(t.est_poses) else None
             records.append({
                 "scene_id": t.scene_id, "im_id": t.im_id, "obj_id": t.obj_id, "rank": i, "score": float(score),
-                "gt_id": int(t.gt_ids[j]), "mssd_mm": float(t.mssd[i, j]), "mspd_px": float(t.mspd[i, j]),
+                "gt_id": int(t.gt_ids[j]) if matched else None, "matched": matched,
+                "mssd_mm": float(t.mssd[i, j]), "mspd_px": float(t.mspd[i, j]),
                 "add_s_mm": float(t.add[i, j]), "adi_mm": float(t.adi[i, j]), "diameter": t.diameter,
                 "vsd_mean": float(t.vsd[i, j].mean()) if t.vsd is not None else None,
                 "visib_fract": float(t.gt_visib[j]) if j < len(t.gt_visib) else None,
+                "R": pose[0].reshape(-1).tolist() if pose is not None else None,
+                "t": pose[1].reshape(-1).tolist() if pose is not None else None,
             })
     return records

@@ -54,12 +54,27 @@ def _score(record: dict) -> float:
         return math.nan
 
 
+def _pose_distance(record: dict, line: dict) -> float:
+    """max |t_a - t_b| (mm) + max |R_a - R_b| of two records' poses (inf when one has none)."""
+    try:
+        dt = np.abs(np.asarray(record["t"], float).reshape(3) - np.asarray(line["t"], float).reshape(3)).max()
+        dr = np.abs(np.asarray(record["R"], float).reshape(9) - np.asarray(line["R"], float).reshape(9)).max()
+    except (KeyError, TypeError, ValueError):
+        return math.inf
+    value = float(dt + dr)
+    return value if math.isfinite(value) else math.inf
+
+
 def join_estimate(record: dict, groups: dict[tuple[int, int, int], list[dict]]) -> dict | None:
-    """The estimates.jsonl line of a scores_estimates record: the rank-th best-scored successful estimate of
-    its image and object (the order eval ranks them in), or the one of closest score when those differ."""
+    """The estimates.jsonl line of a scores_estimates record: the line of its image and object whose pose is the
+    record's (the closest one: the results CSV rounds it), low-confidence lines included; for a record without a
+    pose (an older eval), the rank-th best-scored line, or the one of closest score when those differ."""
     group = groups.get(ids(record))
     if not group:
         return None
+    if record.get("t") is not None and record.get("R") is not None:
+        best = min(group, key=lambda e: _pose_distance(record, e))
+        return best if math.isfinite(_pose_distance(record, best)) else None
     rank = record.get("rank", 0)
     rank = int(rank) if isinstance(rank, (int, float)) and math.isfinite(rank) else 0
     score = _score(record)
@@ -72,17 +87,29 @@ def join_estimate(record: dict, groups: dict[tuple[int, int, int], list[dict]]) 
 
 
 def group_estimates(estimates: list[dict]) -> dict[tuple[int, int, int], list[dict]]:
-    """Successful estimates (with a pose) by (scene_id, im_id, obj_id), best score first; lines without ids
-    or score are skipped."""
+    """Estimates with a pose (successful or low-confidence: both are in the results CSV) by (scene_id, im_id,
+    obj_id), best score first; lines without ids, score or pose are skipped."""
     groups: dict[tuple[int, int, int], list[dict]] = defaultdict(list)
     for e in estimates:
         key = ids(e)
-        if key is not None and math.isfinite(_score(e)) and e.get("success", True) and e.get("R") is not None \
-                and e.get("t") is not None:
+        if key is not None and math.isfinite(_score(e)) and e.get("R") is not None and e.get("t") is not None \
+                and (e.get("success", True) or e.get("low_confidence")):
             groups[key].append(e)
     for g in groups.values():
         g.sort(key=lambda e: -_score(e))
     return groups
+
+
+def sample_poses(record: dict, est: dict | None, models: Models
+                 ) -> tuple[tuple[np.ndarray, np.ndarray] | None, tuple[np.ndarray, np.ndarray] | None]:
+    """(estimate pose, GT pose) a sample draws: the pose eval scored (the record's, else its estimates.jsonl
+    line's) and the GT instance eval matched it to (None where either is unknown)."""
+    source = record if record.get("R") is not None and record.get("t") is not None else est
+    pose = None
+    if source is not None and source.get("R") is not None and source.get("t") is not None:
+        pose = (np.asarray(source["R"], dtype=np.float64).reshape(3, 3),
+                np.asarray(source["t"], dtype=np.float64).reshape(3))
+    return pose, models.gt_pose(record)
 
 
 class Models:
@@ -146,9 +173,10 @@ def _overlays(inputs: ReportInputs, record: dict, est: dict, models: Models, ste
     image = scene.read_rgb(im_id)
     K = scene.camera(im_id).K
     mesh, info = models.mesh(obj_id), models.info(obj_id)
-    R = np.asarray(est["R"], dtype=np.float64).reshape(3, 3)
-    t = np.asarray(est["t"], dtype=np.float64).reshape(3)
-    gt_pose = models.gt_pose(record)
+    pose, gt_pose = sample_poses(record, est, models)
+    if pose is None:
+        return note("no pose for this estimate: overlay left out")
+    R, t = pose
     overlay = viz.draw_pose_overlay(image, K, mesh, R, t, color=EST_COLOUR, gt_pose=gt_pose, gt_color=GT_COLOUR,
                                     info=info)
     height, width = image.shape[:2]
@@ -166,7 +194,9 @@ def _overlays(inputs: ReportInputs, record: dict, est: dict, models: Models, ste
         zoom = viz.draw_pose_overlay(zoom_image, crop_camera(K, crop, ZOOM_SIZE), mesh, R, t, color=EST_COLOUR,
                                      gt_pose=gt_pose, gt_color=GT_COLOUR, info=info)
         parts.append(img(_rel(viz.save_png(stem.with_name(stem.name + "_zoom.png"), zoom)), "overlay (zoom)"))
-    notes = "" if gt_pose is not None else note("no GT pose for this estimate: estimate only")
+    notes = "" if gt_pose is not None else note(
+        "no GT pose for this estimate: estimate only" if record.get("matched", True) else
+        "no GT instance was left to match this estimate to (more estimates than instances): estimate only")
     return " ".join(parts) + notes
 
 
@@ -236,8 +266,12 @@ def _sample_caption(kind: str, index: int, record: dict, est: dict | None) -> st
     if est is not None:
         fields += [("inliers", fmt(est.get("inliers"))), ("confidence", fmt(est.get("confidence"))),
                    ("box source", est.get("source", "–"))]
+    if record.get("gt_id") is not None:
+        fields.append(("GT instance", record.get("gt_id")))
     text = ", ".join(f"{k} {v}" for k, v in fields)
-    return f"<p><b>{esc(kind)} #{index + 1}</b>: {esc(text)}</p>"
+    label = " (low confidence: below min_confidence, kept in the results with its low score)" \
+        if est is not None and est.get("low_confidence") else ""
+    return f"<p><b>{esc(kind)} #{index + 1}</b>{esc(label)}: {esc(text)}</p>"
 
 
 def _sample_block(inputs: ReportInputs, kind: str, index: int, record: dict, groups: dict, models: Models | None,
@@ -270,7 +304,8 @@ def section_samples(inputs: ReportInputs, out_dir: Path, samples: int) -> str:
     if not inputs.errors:
         out.append(note("no per-estimate errors (scores_estimates.jsonl missing or empty): no samples."))
         return "\n".join(out)
-    out.append(note("ranked by MSSD / diameter; estimated pose in green, ground truth in red."))
+    out.append(note("ranked by MSSD / diameter; estimated pose in green, ground truth in red: the GT instance eval "
+                    "matched the estimate to."))
     groups = group_estimates(inputs.estimates) if inputs.estimates is not None else {}
     if inputs.estimates is None:
         out.append(note("no estimates.jsonl in the prediction folder: overlays and code maps left out."))
