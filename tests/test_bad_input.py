@@ -526,9 +526,12 @@ def test_synth_overwrite_removes_its_own_split(tmp_path):
     cfg = dict(out=tmp_path / "ds", split="test", scenes=1, images_per_scene=1, objects=("block",), width=64,
                height=48, distractors=0, targets_per_scene=(1, 1), progress=False)
     generate_split(SynthConfig(**cfg))
-    (tmp_path / "ds" / "test" / "stale.txt").write_text("x")
+    scene = tmp_path / "ds" / "test" / "000000"
+    (scene / "scene_gt.json").write_text("stale")
+    (tmp_path / "ds" / "test" / "mine.txt").write_text("x")  # the user's file: not synth's to remove
     generate_split(SynthConfig(**cfg, overwrite=True))
-    assert not (tmp_path / "ds" / "test" / "stale.txt").exists()
+    assert (tmp_path / "ds" / "test" / "mine.txt").read_text() == "x"
+    assert json.loads((scene / "scene_gt.json").read_text())  # synth's own scene rewritten
     assert (tmp_path / "ds" / "test" / OWNED_MARKER).is_file()
 
 
@@ -536,7 +539,7 @@ def test_demo_removes_only_owned_folders(tmp_path):
     from hccepose.core.io import remove_owned
 
     mine = mark_owned(tmp_path / "mine", "hccepose demo")
-    (mine / "x").write_text("x")
+    atomic_write_text(mine / "x", "x")  # registered in the marker's manifest
     assert remove_owned(mine, "demo") and not mine.exists()
     theirs = tmp_path / "theirs"
     theirs.mkdir()

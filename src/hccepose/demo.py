@@ -223,7 +223,7 @@ def run_demo(cfg: DemoConfig) -> dict:
     check_device(cfg.device)
     out = Path(cfg.out)
     if cfg.fresh:
-        remove_owned(out, "demo (fresh)")  # only a folder an earlier demo made
+        remove_owned(out, "demo (fresh)", made_by=MADE_BY)  # only what an earlier demo wrote there
     ensure_owned_or_new(out, MADE_BY, "demo output folder")
     mark_owned(out, MADE_BY)
     obj = cfg.object or default_object()

@@ -55,7 +55,14 @@ from hccepose.ablate.layout import (
 from hccepose.config import setting, validate
 from hccepose.core.devices import check_device, resolve_device
 from hccepose.core.errors import ConfigError, MissingPathError, RunError
-from hccepose.core.io import atomic_write_json, check_plain_name, ensure_owned_or_new, mark_owned, remove_owned
+from hccepose.core.io import (
+    atomic_write_json,
+    check_output_apart,
+    check_plain_name,
+    ensure_owned_or_new,
+    mark_owned,
+    remove_owned,
+)
 from hccepose.core.threads import parse_threads
 from hccepose.model.checkpoint_files import LAST_CHECKPOINT
 from hccepose.model.names import PRESET_NAMES
@@ -367,8 +374,10 @@ def _unit_subprocess(cfg: AblationConfig, base: dict[str, Any], net: str, seed: 
 
 def run_ablation(cfg: AblationConfig) -> dict:
     """Run (or continue) the ablation ``cfg`` describes; returns the summary (also ``OUT/ablation.json``)."""
-    check_inputs(cfg)
     out = Path(cfg.out)
+    check_output_apart(out, {"dataset": cfg.dataset, "checkpoints": list(cfg.checkpoints or ()),
+                             "detections": cfg.detections}, "out")
+    check_inputs(cfg)
     if cfg.report_only:
         plan = read_json(out / PLAN_FILE)
         if plan is None:
@@ -377,7 +386,7 @@ def run_ablation(cfg: AblationConfig) -> dict:
         return _write_summary(cfg, plan, out, {})
     check_device(cfg.device)
     if cfg.fresh:
-        remove_owned(out, "ablate (fresh)")
+        remove_owned(out, "ablate (fresh)", made_by=MADE_BY)  # only what an earlier ablate wrote there
     ensure_owned_or_new(out, MADE_BY, "ablate output folder")
     mark_owned(out, MADE_BY)
     devices = worker_devices(cfg)

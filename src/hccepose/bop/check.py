@@ -28,7 +28,9 @@ from hccepose.bop.errors import BopFormatError
 from hccepose.bop.models_dir import find_model_files
 from hccepose.bop.scene_files import GTInfo, GTInstance, load_camera_json
 from hccepose.bop.targets import load_image_targets, load_test_targets
+from hccepose.core.errors import IncompleteSplitError
 from hccepose.core.geometry import EMPTY_BOX, mask_box, rotation_problem
+from hccepose.core.io import check_split_complete
 from hccepose.core.model_info import ModelInfo
 
 #: visible-fraction histogram: 10 bins [0, 0.1), ..., [0.9, 1.0] (1.0 in the last)
@@ -89,6 +91,14 @@ class _Collector:
         except (BopFormatError, ValueError, OSError) as exc:
             self.add(str(exc))
             return default
+
+
+def _split_complete(path: Path) -> None:
+    """A problem (ValueError) when hccepose started writing the split and did not finish it."""
+    try:
+        check_split_complete(path)
+    except IncompleteSplitError as exc:
+        raise ValueError(str(exc)) from None
 
 
 class _SceneChecker:
@@ -411,7 +421,7 @@ def check_dataset(root: str | Path, split: str | None = None, cam: str | None = 
     everything else found wrong is a line of ``report.problems``."""
     if decode < 0:
         raise ValueError(f"decode must be >= 0, got {decode}")
-    ds = BopDataset(root)
+    ds = BopDataset(root, require_complete=False)
     report = CheckReport(root=str(ds.root))
     out = _Collector(report.problems)
     models = _check_models(ds, report, out)
@@ -429,6 +439,7 @@ def check_dataset(root: str | Path, split: str | None = None, cam: str | None = 
     for name in names:
         base = ds.split(name)
         splits.append(base)
+        out.run(lambda base=base: _split_complete(base.path))
         cams = base.cams if cam is None else [cam]
         if not cams:
             out.add(f"{base.path}: no scene folder has a scene_camera.json (or scene_camera_CAM.json)")

@@ -36,6 +36,7 @@ from hccepose.bop.scene_files import (
     parse_gt_list,
 )
 from hccepose.bop.targets import ImageTarget, TestTarget, load_image_targets, load_test_targets
+from hccepose.core.io import check_split_complete
 from hccepose.core.model_info import ModelInfo
 
 RGB_DIRS = ("rgb", "gray")
@@ -477,11 +478,12 @@ class BopSplit:
 class BopDataset:
     """A BOP dataset root: ``camera.json``, ``models/``, ``models_eval/``, splits, test targets."""
 
-    def __init__(self, root: str | Path):
+    def __init__(self, root: str | Path, require_complete: bool = True):
         self.root = Path(root)
         if not self.root.is_dir():
             raise BopFormatError(f"{self.root}: dataset folder not found")
         self._splits: dict[tuple[str, str | None], BopSplit] = {}
+        self.require_complete = require_complete  # refuse a split hccepose started and did not finish
 
     def __repr__(self) -> str:
         return f"BopDataset({str(self.root)!r})"
@@ -541,6 +543,8 @@ class BopDataset:
         camera.json, when there is one, does not describe: it is the default camera of the classic files only)."""
         key = (name, cam or None)
         if key not in self._splits:
+            if self.require_complete:
+                check_split_complete(self.root / name)
             reader = self._camera_or_none if cam is None else (lambda: None)
             self._splits[key] = BopSplit(self.root / name, reader, cam)
         return self._splits[key]

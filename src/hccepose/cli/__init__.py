@@ -12,17 +12,20 @@ import struct
 import sys
 import zipfile
 
-from hccepose.cli.flags import flag_name
-from hccepose.core.errors import ConfigError, HccePoseError
+from hccepose.cli.flags import command_text, flag_name
+from hccepose.core.errors import ConfigError, HccePoseError, IncompleteSplitError
 
 # subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "synth": ("hccepose.cli.synth", "write a synthetic BOP dataset from meshes or built-in objects"),
+    "synth-merge": ("hccepose.cli.synth_merge", "join the shards of a synthetic split (synth --shard K/N) into one "
+                    "split"),
     "check": ("hccepose.cli.check", "validate a BOP dataset folder: summary and every problem found"),
     "models": ("hccepose.cli.models", "write a BOP models/ folder (with models_info.json) from meshes"),
     "train": ("hccepose.cli.train", "train one network for one object"),
     "detector": ("hccepose.cli.detector", "train / run / score the 2D detector (boxes for predict)"),
     "predict": ("hccepose.cli.predict", "estimate poses on a split or an image; BOP results CSV"),
+    "track": ("hccepose.cli.track", "poses for every frame of a video, a frames folder or a camera, tracked"),
     "export": ("hccepose.cli.export", "write a trained pose network as an ONNX file (for --runtime onnxruntime)"),
     "warmup": ("hccepose.cli.warmup", "compile the numba kernels into numba's cache (once, after installing)"),
     "eval": ("hccepose.cli.evaluate", "score a results CSV: BOP19 AR, ADD(-S), coordinates, segmentation"),
@@ -45,6 +48,8 @@ BAD_INPUT_ERRORS: tuple[type[BaseException], ...] = (
 def _message(exc: BaseException) -> str:
     """One line: the exception's text (a ConfigError's field named as its flag), else its type."""
     text = exc.render(flag_name) if isinstance(exc, ConfigError) else str(exc)
+    if isinstance(exc, IncompleteSplitError):
+        text += f"; complete it with: {command_text(exc.command, exc.settings)}"
     text = " ".join(text.split())  # one line
     if isinstance(exc, MemoryError):
         text = f"out of memory ({text or 'the requested size is too large'})"

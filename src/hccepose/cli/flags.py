@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import shlex
 import types
 import typing
 from typing import Any
@@ -15,6 +16,27 @@ from hccepose.config import leaves
 def flag_name(path: str) -> str:
     """The command-line flag of a leaf setting: its leaf name with dashes (``optim.batch_size`` -> ``--batch-size``)."""
     return "--" + path.split(".")[-1].replace("_", "-")
+
+
+def command_text(command: str, settings: dict[str, Any]) -> str:
+    """The command line ``hccepose COMMAND --flag value ...`` that gives ``settings`` ({field: value}; a bool
+    as ``--x`` / ``--no-x``, a list as its items, None left out)."""
+    parts = ["hccepose", command]
+    for name, value in settings.items():
+        if value is None:
+            continue
+        flag = flag_name(name)
+        if isinstance(value, bool):
+            parts.append(flag if value else "--no-" + flag[2:])
+        elif isinstance(value, (list, tuple)):
+            parts += [flag, *(shlex.quote(str(v)) for v in _flat(value))]
+        else:
+            parts += [flag, shlex.quote(str(value))]
+    return " ".join(parts)
+
+
+def _flat(values: Any) -> list:
+    return [x for v in values for x in (_flat(v) if isinstance(v, (list, tuple)) else [v])]
 
 
 def add_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = ()) -> list[str]:

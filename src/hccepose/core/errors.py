@@ -17,6 +17,26 @@ class RunError(HccePoseError, RuntimeError):
     """A run that cannot go on: training diverged or stopped, a needed optional part (extra, GPU) is missing."""
 
 
+class IncompleteSplitError(RunError):
+    """A dataset split that a hccepose command started writing and did not finish (its completion record is
+    missing). ``command`` (``synth``) and ``settings`` (``{field: value}``, the ones that differ from the
+    defaults) describe the run that completes it; the CLI renders them as a command line."""
+
+    def __init__(self, message: str, *, command: str, settings: dict) -> None:
+        self.message = message
+        self.command = command
+        self.settings = dict(settings)
+        super().__init__(message)
+
+    def __reduce__(self) -> tuple:
+        """Pickles with its command and settings (errors cross process pools)."""
+        return _rebuild_incomplete, (self.message, self.command, self.settings)
+
+
+def _rebuild_incomplete(message: str, command: str, settings: dict) -> IncompleteSplitError:
+    return IncompleteSplitError(message, command=command, settings=settings)
+
+
 class ConfigError(HccePoseError, ValueError):
     """A setting that does not fit. ``field``: the setting's name (``min_score``, or a dotted path
     ``optim.batch_size``); ``source``: the file or mapping it came from. ``str()`` reads

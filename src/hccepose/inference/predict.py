@@ -32,6 +32,7 @@ from hccepose.bop import BopDataset, BopSplit, results_filename
 from hccepose.config import ConfigError
 from hccepose.core.devices import check_device
 from hccepose.core.errors import MissingPathError
+from hccepose.core.io import check_output_apart
 from hccepose.core.threads import ThreadGovernor, parse_threads
 from hccepose.detect.boxes import BoxDetection, DetectionSource
 from hccepose.inference.boxes import (
@@ -132,6 +133,9 @@ def check_inputs(cfg: PredictConfig, split_mode: bool) -> None:
             raise MissingPathError(f"no such file: {value}", field=name)
     if cfg.dataset is not None and not Path(cfg.dataset).is_dir():
         raise MissingPathError(f"no such folder: {cfg.dataset}", field="dataset")
+    check_output_apart(cfg.out, {"dataset": cfg.dataset, "checkpoints": list(cfg.checkpoints),
+                                 "detections": cfg.detections, "targets": cfg.targets, "detector": cfg.detector},
+                       "out")
 
 
 def open_split(cfg: PredictConfig) -> SplitRun:

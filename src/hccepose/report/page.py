@@ -16,7 +16,7 @@ from __future__ import annotations
 import datetime
 from pathlib import Path
 
-from hccepose.core.io import OWNED_MARKER, atomic_write_text, mark_owned
+from hccepose.core.io import atomic_write_text, claim_output_folder
 from hccepose.report.html import CSS, esc, note
 from hccepose.report.inputs import ReportInputs, inside, load_inputs, resolve_scores_path
 from hccepose.report.run_info import ORACLE_SOURCE, is_oracle, section_run, section_timings
@@ -44,11 +44,7 @@ MADE_BY = "hccepose report"
 
 def _prepare_out(inputs: ReportInputs, out_dir: str | Path | None) -> Path:
     out = Path(out_dir) if out_dir is not None else inputs.pred_dir / "report"
-    if (out / "index.html").is_file() and not (out / OWNED_MARKER).is_file():
-        raise FileExistsError(f"{out} holds an index.html that hccepose did not write (no {OWNED_MARKER}); "
-                              f"refusing to overwrite it: choose another output folder for the report")
-    mark_owned(out, MADE_BY)
-    return out
+    return claim_output_folder(out, MADE_BY, "report output folder", apart={"dataset": inputs.dataset})
 
 
 def write_report(pred_dir: str | Path, scores_path: str | Path | None = None, dataset: str | Path | None = None,

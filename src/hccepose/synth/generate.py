@@ -14,7 +14,7 @@ import time
 from collections import Counter
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import asdict, dataclass, replace
+from dataclasses import MISSING, asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +42,7 @@ from hccepose.bop.models_dir import load_models_dir, save_models_dir
 from hccepose.bop.scene_files import load_camera_json
 from hccepose.config import setting, validate
 from hccepose.core.errors import ConfigError, MissingPathError, RunError
-from hccepose.core.io import check_plain_name, is_owned, mark_owned, remove_owned
+from hccepose.core.io import atomic_write_json, check_plain_name, is_owned, mark_owned, remove_owned
 from hccepose.mesh import Mesh
 from hccepose.render import render_rgb
 from hccepose.synth.annotate import ImageAnnotation, annotate_image, projected_window
@@ -57,6 +57,7 @@ from hccepose.synth.scene import (
     sample_layout,
 )
 from hccepose.synth.sensor import DEPTH_SENSORS, apply_sensor
+from hccepose.synth.shards import SHARD_RECORD, parse_shard, write_shard_record
 from hccepose.synth.textures import TextureSource
 
 log = logging.getLogger(__name__)
@@ -69,6 +70,9 @@ TEST_TARGET_MIN_VISIB = 0.1
 RGB_FORMATS = ("jpg", "png")
 #: the command name in the marker of the folders synth makes (core.io.OWNED_MARKER)
 MADE_BY = "hccepose synth"
+#: the completion record synth writes last in a split folder; a split whose marker names it and lacks it is
+#: refused by the readers (core.io.check_split_complete)
+SPLIT_COMPLETE_FILE = "synth.json"
 #: the largest image side (8K): larger images would allocate gigabytes per render
 MAX_IMAGE_SIDE = 8192
 
@@ -121,6 +125,8 @@ class SynthConfig:
     max_layout_tries: int = setting(20, help="layouts tried per scene before giving up", min=1)
     workers: int = setting(1, help="synthesis processes (one scene each at a time)", min=1)
     overwrite: bool = setting(False, help="replace a split folder this program made")
+    shard: str | None = setting(None, help="K/N: write only the K-th of N disjoint scene ranges, into the dataset "
+                                           "folder OUT/shard-K-of-N (join the shards with synth-merge)")
     progress: bool = setting(True, help="a progress bar")
     layout: LayoutParams = setting(default_factory=LayoutParams, flag=False,
                                    help="targets_per_scene/distractors/placement: above")
@@ -145,6 +151,7 @@ class SynthConfig:
             raise ConfigError(f"must be (fx, fy, cx, cy) with fx, fy > 0, got {self.K!r}", field="K")
         if self.obj_ids is not None and len(self.obj_ids) == 0:
             raise ConfigError("must list at least one id", field="obj_ids")
+        parse_shard(self.shard, self.scenes)  # "K/N" with 1 <= K <= N <= scenes (ConfigError naming shard)
 
     @property
     def rgb_ext(self) -> str:
@@ -418,7 +425,7 @@ def _prepare_output(cfg: SynthConfig, meshes: dict[int, Mesh], infos: dict[int, 
         if not cfg.overwrite:
             raise OutputExistsError(f"{split_dir} exists and is not empty; set overwrite to replace it",
                                     field="overwrite")
-        remove_owned(split_dir, "overwrite")  # only a split folder synth made (it carries the marker)
+        remove_owned(split_dir, "overwrite", made_by=MADE_BY)  # only what synth wrote in that split folder
     targets = out / "test_targets_bop19.json"
     if cfg.is_test and targets.is_file() and not is_owned(out):
         raise OutputExistsError(f"{targets} exists and was not written by hccepose (the dataset root carries no "
@@ -426,7 +433,11 @@ def _prepare_output(cfg: SynthConfig, meshes: dict[int, Mesh], infos: dict[int, 
                                 field="out")
     if not out.exists() or (out.is_dir() and not any(out.iterdir())):
         mark_owned(out, MADE_BY, what="dataset")  # a dataset root synth creates is its own
-    mark_owned(split_dir, MADE_BY, what="split", split=cfg.split, seed=cfg.seed)
+    if cfg.is_test and targets.is_file():
+        targets.unlink()  # the previous run's targets never stand beside a new split: written again at the end
+    scenes = [f"{sid:06d}" for sid in range(cfg.first_scene_id, cfg.first_scene_id + cfg.scenes)]
+    mark_owned(split_dir, MADE_BY, files=scenes, what="split", split=cfg.split, seed=cfg.seed,
+               complete_file=SPLIT_COMPLETE_FILE, settings=completing_settings(cfg))
     for name in ("models", "models_eval"):  # the BOP toolkit evaluates with models_eval/
         folder = out / name
         if cfg.models_dir is None or Path(cfg.models_dir).resolve() != folder.resolve():
@@ -442,9 +453,37 @@ def _prepare_output(cfg: SynthConfig, meshes: dict[int, Mesh], infos: dict[int, 
     return split_dir
 
 
+def completing_settings(cfg: SynthConfig) -> dict:
+    """The settings of ``cfg`` that define the split's content and differ from the defaults (paths as text), with
+    ``overwrite`` set: what a rerun that completes an interrupted split is given (its ``out``: the dataset
+    folder the split lies in)."""
+    out = {}
+    for f in fields(cfg):
+        if f.name in ("out", "workers", "progress") or not f.metadata.get("flag", True):
+            continue
+        value = getattr(cfg, f.name)
+        default = f.default_factory() if f.default_factory is not MISSING else f.default
+        if default is not MISSING and value == default:
+            continue
+        value = str(value) if isinstance(value, Path) else list(value) if isinstance(value, tuple) else value
+        if isinstance(value, (str, int, float, bool, list)):
+            out[f.name] = value
+    return {**out, "overwrite": True}
+
+
 def generate_split(cfg: SynthConfig) -> SynthSummary:
     """Write ``cfg.out/cfg.split`` (scenes ``first_scene_id ..``), ``models/`` and ``models_eval/`` (the same
-    meshes), ``camera.json`` and, for test splits, ``test_targets_bop19.json``. Returns what was written."""
+    meshes), ``camera.json`` and, for test splits, ``test_targets_bop19.json``. Returns what was written.
+    With ``shard`` K/N: only the K-th scene range, into ``out/shard-K-of-N`` (:mod:`hccepose.synth.shards`)."""
+    spec = parse_shard(cfg.shard, cfg.scenes)
+    if spec is not None:
+        lo, hi = spec.scene_range(cfg.first_scene_id, cfg.scenes)
+        shard_cfg = replace(cfg, out=Path(cfg.out) / spec.folder_name, first_scene_id=lo, scenes=hi - lo, shard=None)
+        if cfg.overwrite:  # a shard being rewritten is not finished until its record is written again
+            (Path(shard_cfg.out) / SHARD_RECORD).unlink(missing_ok=True)
+        summary = generate_split(shard_cfg)
+        write_shard_record(Path(shard_cfg.out), cfg, spec, (lo, hi))
+        return summary
     meshes, infos, obj_ids = load_objects(cfg)
     textures = TextureSource(cfg.textures_dir)
     K = camera_matrix(cfg)
@@ -468,6 +507,8 @@ def generate_split(cfg: SynthConfig) -> SynthSummary:
     if cfg.is_test:
         save_test_targets(Path(cfg.out) / "test_targets_bop19.json", [t for r in results for t in r.targets])
     images = sum(r.images for r in results)
+    atomic_write_json(split_dir / SPLIT_COMPLETE_FILE, {"complete": True, "made_by": MADE_BY, "split": cfg.split,
+                                                       "scenes": len(results), "images": images})
     return SynthSummary(
         out=str(cfg.out), split=cfg.split, scenes=len(results), images=images,
         instances=sum(r.instances for r in results), visible_instances=sum(r.visible for r in results),
