@@ -75,7 +75,7 @@ def detection_scores(split: BopSplit, detections: Sequence[Detection], images: I
            "n_images": len(images), "n_gt": modal["n_gt"], "n_ignored": modal["n_ignored"],
            "n_detections": modal["n_detections"], "per_object": modal["per_object"], "skipped": old["skipped"]}
     for key, block in bop.items():
-        out[key] = {k: block[k] for k in ("AP", "AP50", "AP75", "n_gt", "per_object")}
+        out[key] = {k: block[k] for k in ("AP", "AP50", "AP75", "n_gt", "n_ignored", "per_object")}
     out["bbox_visib"] = {k: old[k] for k in ("AP", "AP50", "AP75", "n_gt", "per_object")}
     return out
 
