@@ -76,6 +76,7 @@ RECORDS = [
     (["demo"], "hccepose.demo:DemoConfig"),
     (["ablate"], "hccepose.ablate.runner:AblationConfig"),
     (["detector", "train"], "hccepose.train.config:DetectorTrainConfig"),
+    (["track"], "hccepose.inference.track_run:TrackConfig"),
 ]
 
 

@@ -142,6 +142,11 @@ class Tracker:
         self.timings_ms: dict[str, float] = {}
         self._next_id = 0
 
+    @property
+    def track_count(self) -> int:
+        """Track ids issued so far (instances ever tracked)."""
+        return self._next_id
+
     def _check_size(self, size: tuple[int, int]) -> None:
         width, height = size
         cx, cy = self.K[0, 2], self.K[1, 2]
