@@ -10,6 +10,7 @@ track`` is drawn there).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -27,7 +28,7 @@ from hccepose.inference.estimator import Estimator
 from hccepose.inference.frames import Frame, camera_frames, folder_frames, load_camera_file, video_frames
 from hccepose.inference.poses import PoseEstimate
 from hccepose.inference.runtime import RUNTIMES
-from hccepose.inference.settings import InferenceSettings
+from hccepose.inference.settings import InferenceSettings, is_setting
 from hccepose.inference.tracker import Tracker, TrackSettings
 
 log = logging.getLogger(__name__)
@@ -77,8 +78,18 @@ class TrackConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "track settings") -> TrackConfig:
-        """From a sectioned or flat mapping (leaf names); ConfigError naming an unknown key or a bad value."""
-        return from_dict(cls, data, source)
+        """From a mapping of leaf names (the inference and track settings' too, flat) or with ``inference`` /
+        ``track`` sections; ConfigError naming an unknown key or a bad value."""
+        data = dict(data)
+        inference = {**(data.pop("inference", None) or {}), **{k: data.pop(k) for k in list(data) if is_setting(k)}}
+        track_names = {f.name for f in dataclasses.fields(TrackSettings)}
+        track = {**(data.pop("track", None) or {}), **{k: data.pop(k) for k in list(data) if k in track_names}}
+        cfg = from_dict(cls, data, source)
+        if inference:
+            cfg = dataclasses.replace(cfg, inference=InferenceSettings.from_dict(inference, source))
+        if track:
+            cfg = dataclasses.replace(cfg, track=from_dict(TrackSettings, track, source))
+        return cfg
 
 
 @dataclass

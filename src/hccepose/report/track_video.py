@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from hccepose.core.camera import check_intrinsics
+from hccepose.core.errors import RunError
 from hccepose.core.io import atomic_write_text, note_written
 from hccepose.core.se3filter import so3_log
 from hccepose.mesh import Mesh
@@ -70,15 +71,15 @@ def _draw_axes(image: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, l
 
 
 class OverlayVideo:
-    """An mp4 written frame by frame (``write(rgb)``; ``close()`` finishes the file). ImportError naming the
+    """An mp4 written frame by frame (``write(rgb)``; ``close()`` finishes the file). RunError naming the
     ``video`` extra without imageio-ffmpeg."""
 
     def __init__(self, path: str | Path, fps: float):
         try:
             import imageio_ffmpeg
         except ImportError:
-            raise ImportError("the overlay video needs imageio-ffmpeg: pip install 'hccepose[video]' (or leave "
-                              "the overlay out)") from None
+            raise RunError("the overlay video needs the 'video' extra: pip install 'hccepose[video]' (or leave "
+                           "the overlay out)") from None
         self._ffmpeg = imageio_ffmpeg
         self.path, self.fps = Path(path), float(fps)
         self.path.parent.mkdir(parents=True, exist_ok=True)
