@@ -24,6 +24,7 @@ from hccepose.config import ConfigError
 from hccepose.core.io import check_plain_name
 from hccepose.model.names import CONDITIONINGS, DEFAULT_CONDITIONING
 from hccepose.train.config import RECIPES, TrainConfig, compose
+from hccepose.train.stop import exit_code
 
 if TYPE_CHECKING:
     from hccepose.train.loop import TrainResult
@@ -127,4 +128,6 @@ def _report(result: TrainResult, extra: dict | None = None) -> int:
     summary = {**result.summary(), **(extra or {})}
     if int(os.environ.get("RANK", "0")) == 0:
         print(json.dumps(summary))
+    if result.status == "stopped":
+        return exit_code(result.stop_signal if result.stop_signal != "peer" else None)
     return 0 if result.status in ("completed", "time_budget") else 1

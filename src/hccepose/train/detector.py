@@ -51,7 +51,7 @@ from hccepose.train.distributed import (
 )
 from hccepose.train.logs import MetricsLogger, ProgressBar
 from hccepose.train.precision import adam_optimizer, amp_enabled, autocast_context
-from hccepose.train.schedule import lr_factor, progress, projected_total
+from hccepose.train.schedule import lr_factor, progress
 
 log = logging.getLogger(__name__)
 
@@ -255,10 +255,10 @@ def train_detector(cfg: DetectorTrainConfig, resume: bool = False) -> DetectorTr
         history, status, loss_value = [], "completed", None
         logger = MetricsLogger(run_dir, cfg.tensorboard, ctx.main)
         bar = ProgressBar(cfg.progress and ctx.main, cfg.iterations, step, "detector",
-                          log_seconds=30.0 if ctx.main else None)
+                          log_seconds=30.0 if ctx.main else None, budget_minutes=cfg.minutes)
         governor = ThreadGovernor(fixed=cfg.threads) if device.type == "cpu" else None
         amp = amp_enabled(cfg.amp, device)
-        start_step, window, t_run, bad_in_row = step, [], time.monotonic(), 0
+        window, t_run, bad_in_row = [], time.monotonic(), 0
         net.train()
         for images, heat, boxes, weight in loader:
             frac = progress(step, time.monotonic() - t_run, cfg, ctx, device)
@@ -286,9 +286,7 @@ def train_detector(cfg: DetectorTrainConfig, resume: bool = False) -> DetectorTr
                 history.append(rec)
                 logger.write(rec)
                 window = []
-            total = projected_total(step, step - start_step, time.monotonic() - t_run, cfg) \
-                if cfg.minutes is not None else None
-            bar.update(window[-1]["loss"] if window else loss_value, total)
+            bar.update(window[-1]["loss"] if window else loss_value)
             if step % cfg.checkpoint_interval == 0 and ctx.main:
                 _save(run_dir, net, opt, net_cfg, step, "running", meta)
         bar.close()

@@ -10,6 +10,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from hccepose.core.io import note_written
+
 log = logging.getLogger(__name__)
 
 WINDOW_KEYS = ("loss", "mask_loss", "code_loss", "bit_error")
@@ -25,7 +27,9 @@ class MetricsLogger:
         if not enabled:
             return
         self.path = run_dir / "metrics.jsonl"
+        note_written(self.path)  # appended, not written through core.io: listed in the folder's manifest here
         if tensorboard:
+            note_written(run_dir / "tb")
             try:
                 from torch.utils.tensorboard import SummaryWriter
 
@@ -75,12 +79,14 @@ class LossWindow:
 class ProgressBar:
     """A tqdm bar over the run's steps (ETA, loss); or, with ``log_seconds`` and no bar, one log line at most every
     ``log_seconds`` seconds (step, share done, loss, steps/s, ETA) so that a run without a terminal still shows
-    that it is alive; or nothing."""
+    that it is alive; or nothing. The step total stays fixed; a time-budgeted run (``budget_minutes``) shows the
+    budget used beside it (``budget 1.2/5 min``), since it ends at whichever comes first."""
 
     def __init__(self, enabled: bool, total: int, initial: int, desc: str, log_seconds: float | None = None,
-                 clock=time.monotonic) -> None:
+                 clock=time.monotonic, budget_minutes: float | None = None) -> None:
         self.bar = None
         self.total, self.step, self.desc, self.log_seconds, self.clock = total, initial, desc, log_seconds, clock
+        self.budget_minutes = budget_minutes
         self._start_step, self._start = initial, clock()
         self._last_log = self._start
         if enabled:
@@ -88,17 +94,23 @@ class ProgressBar:
 
             self.bar = tqdm(total=total, initial=initial, desc=desc, unit="it", dynamic_ncols=True)
 
-    def update(self, loss: float | None, total: int | None = None) -> None:
-        """One step done; ``total``: a new projected step count (time-budgeted runs)."""
+    def budget_text(self, now: float) -> str | None:
+        """``budget U/B min``: the time budget used so far (None without one)."""
+        if self.budget_minutes is None:
+            return None
+        return f"budget {(now - self._start) / 60:.1f}/{self.budget_minutes:g} min"
+
+    def update(self, loss: float | None) -> None:
+        """One step done."""
         self.step += 1
-        if total is not None:
-            self.total = total
         if self.bar is not None:
             self.bar.update(1)
-            if total is not None:
-                self.bar.total = total
-            if loss is not None:
-                self.bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
+            post = {} if loss is None else {"loss": f"{loss:.4f}"}
+            budget = self.budget_text(self.clock())
+            if budget is not None:
+                post["time"] = budget
+            if post:
+                self.bar.set_postfix(post, refresh=False)
         elif self.log_seconds is not None:
             now = self.clock()
             if now - self._last_log >= self.log_seconds or self.step >= self.total:
@@ -111,8 +123,9 @@ class ProgressBar:
         eta = (self.total - self.step) / rate if rate > 0 else float("inf")
         loss_text = "n/a" if loss is None else f"{loss:.4f}"
         eta_text = f"{eta / 60:.1f} min" if math.isfinite(eta) else "unknown"
+        budget = self.budget_text(now)
         return (f"{self.desc}: step {self.step}/{self.total} ({100 * self.step / max(self.total, 1):.1f} %), "
-                f"loss {loss_text}, {rate:.2f} steps/s, ETA {eta_text}")
+                f"loss {loss_text}, {rate:.2f} steps/s, ETA {eta_text}" + (f", {budget}" if budget else ""))
 
     def close(self) -> None:
         if self.bar is not None:

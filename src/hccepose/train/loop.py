@@ -41,8 +41,9 @@ from hccepose.train.distributed import all_true, barrier, close_distributed, gat
 from hccepose.train.logs import LossWindow, MetricsLogger, ProgressBar
 from hccepose.train.precision import autocast_context
 from hccepose.train.run import Run, resume_from, setup_run
-from hccepose.train.schedule import lr_factor, over_budget, progress, projected_total
+from hccepose.train.schedule import lr_factor, over_budget, progress
 from hccepose.train.setup import crop_settings
+from hccepose.train.stop import StopRequest, stop_on_signals
 from hccepose.train.validation import evaluate_crops, select_decode_levels
 
 log = logging.getLogger(__name__)
@@ -57,7 +58,7 @@ class TrainResult:
 
     run_dir: Path
     steps: int
-    status: str  # "completed" | "time_budget" | "diverged"
+    status: str  # "completed" | "time_budget" | "diverged" | "stopped" (a signal: stop_signal)
     last_checkpoint: Path | None
     best_checkpoint: Path | None
     best_score: float | None
@@ -67,13 +68,14 @@ class TrainResult:
     val_history: list[dict] = field(default_factory=list)
     skipped_steps: int = 0
     model: nn.Module | None = None  # the trained network (unwrapped, on the training device)
+    stop_signal: str | None = None  # the signal a "stopped" run stopped on
 
     def summary(self) -> dict:
         """The run's one-line JSON summary (what ``hccepose train`` prints, and a worker process reports)."""
         return {"run_dir": str(self.run_dir), "status": self.status, "steps": self.steps,
                 "final_loss": self.final_loss, "best_score": self.best_score, "last": str(self.last_checkpoint),
                 "best": str(self.best_checkpoint) if self.best_checkpoint else None, "seconds": round(self.seconds, 1),
-                "skipped_steps": self.skipped_steps}
+                "skipped_steps": self.skipped_steps, **({"signal": self.stop_signal} if self.stop_signal else {})}
 
 
 def train(cfg: TrainConfig, *, resume: bool = False, inject_nan_at: Iterable[int] = ()) -> TrainResult:
@@ -206,10 +208,7 @@ def _after_step(run: Run, stats: dict[str, float], logger: MetricsLogger, bar: P
     """Progress bar, train log line, validation and the periodic last.pt after step ``run.step`` (``validate_fn``
     / ``save_fn``: how the run validates and checkpoints; a shared network's differ, :mod:`.shared`)."""
     cfg, step = run.cfg, run.step
-    total = None
-    if cfg.optim.minutes is not None and step % cfg.run.log_interval == 0:
-        total = projected_total(step, step - start_step, run.elapsed(), cfg.optim)
-    bar.update(run.final_loss, total)
+    bar.update(run.final_loss)
     if step % cfg.run.log_interval == 0 or step == cfg.optim.iterations:
         _log_train(run, stats, logger)
     if run.val_ds is not None and (step % cfg.validation.val_interval == 0 or step == cfg.optim.iterations):
@@ -225,24 +224,40 @@ def _steps(run: Run, loader: DataLoader, nan_steps: set[int], logger: MetricsLog
     cfg = run.cfg
     main, bar_on = run.ctx.main, cfg.run.progress
     bar = ProgressBar(main and bar_on, cfg.optim.iterations, run.step, label or f"train obj {cfg.data.obj_id}",
-                      log_seconds=PROGRESS_LOG_SECONDS if main and not bar_on else None)
+                      log_seconds=PROGRESS_LOG_SECONDS if main and not bar_on else None,
+                      budget_minutes=cfg.optim.minutes)
     it: Iterator[dict] = iter(loader)
     start_step = run.step
     try:
-        while run.step < cfg.optim.iterations:
-            in_budget = not over_budget(run.elapsed(), cfg.optim)
-            if cfg.optim.minutes is not None and not all_true(in_budget, run.ctx, run.device):
-                run.status = "time_budget"
-                break
-            _set_learning_rate(run)
-            stats = train_step(run, _batch_to(next(it), run.device), nan_steps)
-            run.threads.step_done()
-            if run.status == "diverged":
-                break
-            _after_step(run, stats, logger, bar, start_step, validate_fn, save_fn)
+        with stop_on_signals() as stop:
+            _loop(run, it, nan_steps, logger, bar, start_step, validate_fn, save_fn, stop)
     finally:
         bar.close()
         del it
+
+
+def _loop(run: Run, it: Iterator[dict], nan_steps: set[int], logger: MetricsLogger, bar: ProgressBar,
+          start_step: int, validate_fn: Callable[..., None], save_fn: Callable[..., Path], stop: StopRequest) -> None:
+    """Steps until ``iterations``, the time budget, divergence or a stop signal (every rank stops together)."""
+    cfg = run.cfg
+    while run.step < cfg.optim.iterations:
+        in_budget = not over_budget(run.elapsed(), cfg.optim)
+        if cfg.optim.minutes is not None or run.ctx.enabled:
+            go = all_true(in_budget and stop.signal is None, run.ctx, run.device)
+        else:
+            go = stop.signal is None
+        if not go:
+            if stop.signal is not None or in_budget:
+                run.status, run.stop_signal = "stopped", stop.signal or "peer"
+            else:
+                run.status = "time_budget"
+            break
+        _set_learning_rate(run)
+        stats = train_step(run, _batch_to(next(it), run.device), nan_steps)
+        run.threads.step_done()
+        if run.status == "diverged":
+            break
+        _after_step(run, stats, logger, bar, start_step, validate_fn, save_fn)
 
 
 def _choose_decode_levels(run: Run, logger: MetricsLogger) -> int | None:
@@ -276,6 +291,8 @@ def _train(run: Run, nan_steps: set[int]) -> TrainResult:
     logger = start_training(run)
     _steps(run, _make_loader(run), nan_steps, logger)
     save_run_checkpoint(run, run.last_path, decode_levels=_choose_decode_levels(run, logger))
+    if run.status == "stopped":
+        logger.write({"kind": "stopped", "step": run.step, "signal": run.stop_signal})
     logger.write({"kind": "end", "step": run.step, "status": run.status, "seconds": run.elapsed(),
                   "skipped": run.skipped, "threads": run.threads.summary()})
     logger.close()
@@ -285,7 +302,7 @@ def _train(run: Run, nan_steps: set[int]) -> TrainResult:
     return TrainResult(run_dir=run.run_dir, steps=run.step, status=run.status, last_checkpoint=run.last_path,
                        best_checkpoint=best, best_score=run.best_score, final_loss=run.final_loss,
                        seconds=run.elapsed(), history=run.history, val_history=run.val_history,
-                       skipped_steps=run.skipped, model=run.model)
+                       skipped_steps=run.skipped, model=run.model, stop_signal=run.stop_signal)
 
 
 __all__ = ["TrainResult", "save_run_checkpoint", "train", "train_step", "validate"]

@@ -58,6 +58,7 @@ class Run:
     best_key: list[float] | None = None
     nan_streak: int = 0
     status: str = "completed"
+    stop_signal: str | None = None  # what a "stopped" run stopped on ("SIGTERM", "SIGINT"; "peer": another rank)
     final_loss: float | None = None
     skipped: int = 0
     last_val: dict | None = None

@@ -61,8 +61,8 @@ def progress(step: int, elapsed_s: float, optim: Schedule, ctx: DistContext, dev
 
 
 def projected_total(step: int, steps_done: int, elapsed_s: float, optim: Schedule) -> int:
-    """The step count a time-budgeted run will reach at its current pace (so the progress bar's ETA is the
-    budget's end, not that of ``iterations``)."""
+    """The step count a time-budgeted run will reach at its current pace (an estimate: the progress bar keeps
+    ``iterations`` as its total and shows the budget beside it)."""
     if steps_done <= 0 or elapsed_s <= 0 or optim.minutes is None:
         return optim.iterations
     remaining_s = max(optim.minutes * 60.0 - elapsed_s, 0.0)

@@ -101,6 +101,7 @@ class SharedRun:
     best_key: list[float] | None = None
     nan_streak: int = 0
     status: str = "completed"
+    stop_signal: str | None = None  # as train.run.Run's
     final_loss: float | None = None
     skipped: int = 0
     last_val: dict | None = None
@@ -270,6 +271,8 @@ def _train(run: SharedRun, nan_steps: set[int]) -> TrainResult:
     _steps(run, _make_loader(run), nan_steps, logger, validate_fn=validate,  # type: ignore[arg-type]
            save_fn=save_shared_checkpoint, label=f"train shared {','.join(map(str, run.obj_ids))}")
     save_shared_checkpoint(run, run.last_path, decode_levels=_final_decode_levels(run, logger))
+    if run.status == "stopped":
+        logger.write({"kind": "stopped", "step": run.step, "signal": run.stop_signal})
     logger.write({"kind": "end", "step": run.step, "status": run.status, "seconds": run.elapsed(),
                   "skipped": run.skipped, "threads": run.threads.summary(), "obj_ids": run.obj_ids,
                   "conditioning": run.conditioning})
@@ -280,4 +283,4 @@ def _train(run: SharedRun, nan_steps: set[int]) -> TrainResult:
     return TrainResult(run_dir=run.run_dir, steps=run.step, status=run.status, last_checkpoint=run.last_path,
                        best_checkpoint=best, best_score=run.best_score, final_loss=run.final_loss,
                        seconds=run.elapsed(), history=run.history, val_history=run.val_history,
-                       skipped_steps=run.skipped, model=run.model)
+                       skipped_steps=run.skipped, model=run.model, stop_signal=run.stop_signal)
