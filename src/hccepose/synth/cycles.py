@@ -76,7 +76,7 @@ class CyclesSettings:
     """How Cycles renders: ``samples`` per pixel, OpenImageDenoise when ``denoise`` (and the build has it), the
     ``device`` (cpu | cuda | optix), CPU ``threads`` (0: all), the sampling ``seed``, light bounces."""
 
-    samples: int = 4
+    samples: int = 2
     denoise: bool = True
     device: str = "cpu"
     threads: int = 0

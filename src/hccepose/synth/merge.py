@@ -32,7 +32,7 @@ def _read_shard(folder: Path, split: str | None) -> _Shard:
     if not folder.is_dir():
         raise MissingPathError(f"shard folder not found: {folder}", field="shards")
     if not path.is_file():
-        raise ConfigError(f"{folder} is not a finished shard (no {SHARD_RECORD}: the synth --shard run that writes "
+        raise ConfigError(f"{folder} is not a finished shard (no {SHARD_RECORD}: the sharded synth run that writes "
                           f"it last was interrupted, is still running, or this is no shard folder)", field="shards")
     try:
         record = json.loads(path.read_text(encoding="utf-8"))
