@@ -59,6 +59,7 @@ from hccepose.synth.scene import (
 from hccepose.synth.sensor import DEPTH_SENSORS, apply_sensor
 from hccepose.synth.shards import SHARD_RECORD, parse_shard, write_shard_record
 from hccepose.synth.textures import TextureSource
+from hccepose.synth.video import video_path
 
 log = logging.getLogger(__name__)
 
@@ -128,6 +129,12 @@ class SynthConfig:
     shard: str | None = setting(None, help="K/N: write only the K-th of N disjoint scene ranges, into the dataset "
                                            "folder OUT/shard-K-of-N (join the shards with synth-merge)")
     progress: bool = setting(True, help="a progress bar")
+    video: bool = setting(False, help="each scene's images are the frames of a camera moving smoothly around it "
+                                      "(synth.video; scene_gt for every frame)")
+    video_speed: float = setting(2.0, help="video: the camera's turn about the scene (degrees per frame)")
+    video_acceleration: float = setting(0.0, help="video: the change of that turn (degrees per frame per frame)")
+    video_occlusions: int = setting(0, help="video: passes of an occluder that hides a whole target for a few "
+                                            "frames", min=0)
     layout: LayoutParams = setting(default_factory=LayoutParams, flag=False,
                                    help="targets_per_scene/distractors/placement: above")
 
@@ -255,17 +262,18 @@ def _to_camera(cam: CameraPose, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarra
     return cam.R_w2c @ R, cam.R_w2c @ t + cam.t_w2c
 
 
-def _try_camera(ctx: _Context, rng: np.random.Generator, layout: SceneLayout):
+def _try_camera(ctx: _Context, rng: np.random.Generator, layout: SceneLayout, frame=None):
     """One random camera; returns (camera, posed targets, posed occluders incl. the plane, annotation), or
-    None when the camera is invalid (something behind it or too close) or sees no target well enough."""
+    None when the camera is invalid (something behind it or too close) or sees no target well enough.
+    ``frame``: (camera, extra occluders) of a video frame (synth.video), taken as it is (no visibility test)."""
     cfg, K = ctx.cfg, ctx.K
-    cam = sample_camera(rng, layout, K[1, 1], cfg.height, ctx.layout)
+    cam = sample_camera(rng, layout, K[1, 1], cfg.height, ctx.layout) if frame is None else frame[0]
     near = max(10.0, 0.05 * cam.distance)
     plane = camera_plane(layout, cam, near)
     if plane is None:
         return None
     targets = [(p.mesh, *_to_camera(cam, p.R, p.t)) for p in layout.targets]
-    occluders = [(p.mesh, *_to_camera(cam, p.R, p.t)) for p in layout.distractors]
+    occluders = [(p.mesh, *_to_camera(cam, p.R, p.t)) for p in layout.distractors + (frame or (0, []))[1]]
     for mesh, R, t in targets + occluders:
         if (mesh.vertices @ R[2] + t[2]).min() < near:
             return None
@@ -276,7 +284,7 @@ def _try_camera(ctx: _Context, rng: np.random.Generator, layout: SceneLayout):
             return None
     occluders.append((plane, cam.R_w2c, cam.t_w2c))
     ann = annotate_image(targets, occluders, K, cfg.width, cfg.height, cfg.visib_delta, max_window)
-    if not any(g.px_count_visib > 0 and g.visib_fract >= cfg.min_visib for g in ann.infos):
+    if frame is None and not any(g.px_count_visib > 0 and g.visib_fract >= cfg.min_visib for g in ann.infos):
         return None
     return cam, targets, occluders, ann
 
@@ -324,19 +332,21 @@ def _generate_scene(ctx: _Context, scene_id: int, on_image=None) -> _SceneResult
             continue
         cameras, gts, gt_infos = {}, {}, {}
         targets_out: list[TestTarget] = []
+        path = video_path(ctx, rng, layout) if cfg.video else None
         for im_id in range(cfg.images_per_scene):
-            for _ in range(cfg.max_camera_tries):
+            for _ in range(cfg.max_camera_tries if path is None else 1):
                 camera_tries += 1
-                found = _try_camera(ctx, rng, layout)
+                found = _try_camera(ctx, rng, layout, None if path is None else path.frame(im_id))
                 if found is not None:
                     break
             else:
                 break  # this layout is hopeless: draw another
             cam, targets, occluders, ann = found
-            background = ctx.textures.sample(rng, cfg.height, cfg.width)
+            look = {"lights": None, "background": ctx.textures.sample(rng, cfg.height, cfg.width)} if path is None \
+                else path.look
             posed = targets + occluders
             rgb = render_rgb([m for m, _, _ in posed], [(R, t) for _, R, t in posed], ctx.K, cfg.width,
-                             cfg.height, lights=None, background=background, supersample=cfg.supersample, rng=rng)
+                             cfg.height, supersample=cfg.supersample, rng=rng, **look)
             gt_infos[im_id] = _write_image(ctx, scene_dir, im_id, rgb, ann, scene_id)
             cameras[im_id] = CameraInfo(ctx.K, cfg.depth_scale, cam.R_w2c, cam.t_w2c)
             gts[im_id] = [GTInstance(p.obj_id, R, t) for p, (_, R, t) in zip(layout.targets, targets)]
