@@ -154,6 +154,39 @@ def _user_folder(name: str, *files: str) -> Callable[[Path], None]:
     return make
 
 
+def _targets(**change: int) -> Callable[[Path], None]:
+    def setup(case: Path) -> None:
+        (case / "t.json").write_text(json.dumps([{"scene_id": 0, "im_id": 0, "obj_id": 1, "inst_count": 1,
+                                                   **change}]))
+    return setup
+
+
+def _gt_far(ds: Path) -> None:
+    _edit_json(ds / "test" / "000000" / "scene_gt.json",
+               lambda d: {k: [{**e, "cam_t_m2c": [0.0, 0.0, 1e308]} for e in v] for k, v in d.items()})
+
+
+def _far_results(case: Path) -> None:
+    eye = "1 0 0 0 1 0 0 0 1"
+    (case / "m_ds-test.csv").write_text(f"scene_id,im_id,obj_id,score,R,t,time\n0,0,1,1.0,{eye},0 0 1e308,0.1\n")
+
+
+def _other_object_checkpoint(case: Path) -> None:
+    import torch
+
+    from hccepose.core.model_info import ModelInfo
+    from hccepose.model import build_network
+    from hccepose.model.checkpoint import Checkpoint, save_checkpoint
+    from hccepose.model.network import NetworkConfig
+
+    net = NetworkConfig(backbone="lite", input_size=32, output_size=16, aspp_channels=8, decoder_channels=8,
+                        aspp_dilations=(2, 4, 6), widths=(4, 4, 8, 8))
+    torch.manual_seed(0)
+    info = ModelInfo(diameter=80.0, min_xyz=[-30.0, -20.0, -15.0], size_xyz=[60.0, 40.0, 30.0])
+    save_checkpoint(Checkpoint(network=net, obj_id=7, info=info, weights=build_network(net).state_dict(),
+                               crop_scale=1.5, decode_levels=5, config={"obj_id": 7}, step=1), case / "obj7.pt")
+
+
 def _obj_missing_texture(case: Path) -> None:
     (case / "a.mtl").write_text("newmtl m\nmap_Kd missing.png\n")
     (case / "a.obj").write_text("mtllib a.mtl\nusemtl m\nv 0 0 0\nv 40 0 0\nv 0 40 0\nv 0 0 40\nvt 0 0\nvt 1 0\n"
@@ -291,6 +324,9 @@ CASES = [
     Case("ablate no training split", "ablate --dataset {base}/ds --out {out}", words=("--train-split", "train_pbr")),
     Case("ablate checkpoints beyond strategy", "ablate --dataset {base}/ds --train-split test --val-split none "
          "--study codec --checkpoints {base}/junk.bin --out {out}", words=("--checkpoints", "strategy study")),
+    Case("ablate network of another object", "ablate --dataset {base}/ds --train-split test --val-split none "
+         "--split test --study strategy --obj-id 1 --checkpoints {case}/obj7.pt --out {out}",
+         words=("--checkpoints", "object 7", "not of object 1"), setup=_other_object_checkpoint),
     Case("ablate iterations and minutes", "ablate --dataset {base}/ds --iterations 5 --minutes 2 --out {out}",
          words=("--minutes", "not allowed")),
     Case("ablate report without a plan", "ablate --dataset {base}/ds --train-split test --val-split none "
@@ -337,6 +373,18 @@ CASES = [
          extra={"ds": _rgb_resized}),
     Case("eval nothing matched", EVAL.replace("{base}/m_ds-test.csv", "{base}/other.csv"), code=0,
          words=("none of the 1 results",)),
+    Case("eval targets inst_count -1", EVAL + " --targets {case}/t.json", words=("t.json", "inst_count", ">= 1"),
+         setup=_targets(inst_count=-1)),
+    Case("eval targets inst_count 0", EVAL + " --targets {case}/t.json", words=("inst_count", ">= 1"),
+         setup=_targets(inst_count=0)),
+    Case("eval targets unknown image", EVAL + " --targets {case}/t.json", words=("t.json", "im_id", "99"),
+         setup=_targets(im_id=99)),
+    Case("eval targets unknown object", EVAL + " --targets {case}/t.json", words=("obj_id", "not a model"),
+         setup=_targets(obj_id=9)),
+    Case("eval gt translation 1e308", EVAL.replace("{base}/ds", "{case}/ds"), words=("scene_gt.json", "cam_t_m2c",
+         "10 km"), extra={"ds": _gt_far}),
+    Case("eval results translation 1e308", EVAL.replace("{base}/m_ds-test.csv", "{case}/m_ds-test.csv"),
+         words=("m_ds-test.csv", "field 't'", "10 km"), setup=_far_results),
     # ---- report
     Case("report folder missing", "report {case}/none", words=("not found",)),
     Case("report incomplete folder", "report {case}/pred --scores {base}/garbage.json", words=("incomplete",),
@@ -563,6 +611,24 @@ def test_report_path_guard():
     assert inside(root, "coords/a.npz") == root / "coords" / "a.npz"
     for bad in ("../x.npz", "/etc/passwd", "coords/../../x", "", None, 3):
         assert inside(root, bad) is None
+
+
+def test_estimator_refuses_an_image_without_pixels():
+    from hccepose.inference.poses import check_image
+
+    for shape in ((0, 0, 3), (0, 5, 3), (4, 0)):
+        with pytest.raises(ValueError, match="at least one pixel"):
+            check_image(np.zeros(shape, np.uint8))
+    assert check_image(np.zeros((1, 1), np.uint8)).shape == (1, 1, 3)
+
+
+def test_translation_bound_is_ten_km():
+    from hccepose.core.geometry import MAX_TRANSLATION_MM, translation_problem
+
+    assert MAX_TRANSLATION_MM == 1e7
+    assert translation_problem(np.array([0.0, 0.0, 1e7])) is None
+    assert "10 km" in translation_problem(np.array([0.0, -1.0000001e7, 1.0]))
+    assert "NaN" in translation_problem(np.array([0.0, np.nan, 1.0]))
 
 
 def test_gt_boxes_refuse_short_gt_info(base, tmp_path):

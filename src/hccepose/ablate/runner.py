@@ -157,6 +157,15 @@ def check_inputs(cfg: AblationConfig) -> None:
     for path in cfg.checkpoints or ():
         if not Path(path).is_file():
             raise MissingPathError(f"no such checkpoint file: {path}", field="checkpoints")
+    if cfg.checkpoints:
+        from hccepose.model.checkpoint import load_any_checkpoint
+
+        for path in cfg.checkpoints:
+            ckpt = load_any_checkpoint(path)
+            ids = list(getattr(ckpt, "obj_ids", None) or [ckpt.obj_id])
+            if cfg.obj_id not in ids:
+                raise ConfigError(f"{path} is a network of object {', '.join(map(str, ids))}, not of object "
+                                  f"{cfg.obj_id} (obj_id)", field="checkpoints")
 
 
 # ---------------------------------------------------------------------------------------------------- settings

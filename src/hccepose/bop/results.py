@@ -10,7 +10,7 @@ import numpy as np
 
 from hccepose.bop.errors import BopFormatError
 from hccepose.core.deprecation import deprecated_alias
-from hccepose.core.geometry import rotation_problem
+from hccepose.core.geometry import rotation_problem, translation_problem
 from hccepose.core.io import atomic_write_text
 from hccepose.core.records import ArrayRecord, array_field
 
@@ -141,6 +141,9 @@ def load_results_csv(path: str | Path) -> list[PoseResult]:
         score = _numbers(fields[3], 1, "score", w)[0]
         R = np.array(_numbers(fields[4], 9, "R", w)).reshape(3, 3)
         t = np.array(_numbers(fields[5], 3, "t", w))
+        problem = translation_problem(t)
+        if problem is not None:
+            raise BopFormatError(f"{w}: field 't' {problem}")
         time = _numbers(fields[6], 1, "time", w)[0]
         results.append(PoseResult(scene_id, im_id, obj_id, score, R, t, time))
         where.append(w)

@@ -25,6 +25,7 @@ from hccepose.bop._util import (
 from hccepose.bop.errors import BopFormatError
 from hccepose.core.camera import check_intrinsics
 from hccepose.core.deprecation import deprecated_alias
+from hccepose.core.geometry import translation_problem
 from hccepose.core.records import ArrayRecord, array_field
 
 
@@ -126,6 +127,9 @@ def parse_gt_list(entries: Any, where: str) -> list[GTInstance]:
         obj_id = as_int(get_field(e, "obj_id", w), "obj_id", w)
         R = as_floats(get_field(e, "cam_R_m2c", w), 9, "cam_R_m2c", w).reshape(3, 3)
         t = as_floats(get_field(e, "cam_t_m2c", w), 3, "cam_t_m2c", w)
+        problem = translation_problem(t)
+        if problem is not None:
+            raise BopFormatError(f"{w}: field 'cam_t_m2c' {problem}")
         out.append(GTInstance(obj_id=obj_id, R=R, t=t))
     return out
 

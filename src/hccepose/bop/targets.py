@@ -6,8 +6,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from hccepose.bop._util import as_int, get_field, read_json, require_list, write_json
+from hccepose.bop.errors import BopFormatError
 
 
 @dataclass(frozen=True)
@@ -24,6 +26,8 @@ class TestTarget:
 
 _FIELDS = ("scene_id", "im_id", "obj_id", "inst_count")
 _IMAGE_FIELDS = ("scene_id", "im_id")
+#: the smallest value of each target field (ids are non-negative, objects start at 1, a target has an instance)
+_LOWEST = {"scene_id": 0, "im_id": 0, "obj_id": 1, "inst_count": 1}
 
 
 @dataclass(frozen=True)
@@ -44,8 +48,31 @@ def load_test_targets(path: str | Path) -> list[TestTarget]:
     out = []
     for i, e in enumerate(items):
         where = f"{path}: item {i}"
-        out.append(TestTarget(*(as_int(get_field(e, f, where), f, where) for f in _FIELDS)))
+        target = TestTarget(*(as_int(get_field(e, f, where), f, where) for f in _FIELDS))
+        for name, low in _LOWEST.items():
+            if getattr(target, name) < low:
+                raise BopFormatError(f"{where}: field '{name}' must be >= {low}, got {getattr(target, name)}")
+        out.append(target)
     return out
+
+
+def check_targets_exist(targets: list[TestTarget], split: Any, obj_ids: set[int], where: str) -> list[TestTarget]:
+    """``targets``, checked: BopFormatError naming ``where`` (the targets file) for a target whose scene or image
+    is not in the ``split`` (a :class:`hccepose.bop.BopSplit`) or whose object is not among ``obj_ids``."""
+    scenes = set(split.scene_ids)
+    images: dict[int, set[int]] = {}
+    for k, t in enumerate(targets):
+        w = f"{where}: item {k}"
+        if t.obj_id not in obj_ids:
+            raise BopFormatError(f"{w}: field 'obj_id' {t.obj_id} is not a model of the dataset ({sorted(obj_ids)})")
+        if t.scene_id not in scenes:
+            raise BopFormatError(f"{w}: field 'scene_id' {t.scene_id} is not a scene of {split.path}")
+        if t.scene_id not in images:
+            images[t.scene_id] = set(split.scene(t.scene_id).image_ids)
+        if t.im_id not in images[t.scene_id]:
+            raise BopFormatError(f"{w}: field 'im_id' {t.im_id} is not an image of scene {t.scene_id} in "
+                                 f"{split.path}")
+    return targets
 
 
 def save_test_targets(path: str | Path, targets: list[TestTarget]) -> None:

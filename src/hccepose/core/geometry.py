@@ -95,6 +95,22 @@ def project(K: np.ndarray, R: np.ndarray, t: np.ndarray, points: np.ndarray) -> 
 #: fewer), so a tight tolerance would reject real files; 1e-3 still rejects any scaling or shear.
 ROTATION_TOL = 1e-3
 
+#: The largest |t| entry (mm) a pose may have: 10 km. Farther is not a camera's view of an object, and numbers
+#: beyond it (1e308) overflow the renderer's and the metrics' arithmetic.
+MAX_TRANSLATION_MM = 1e7
+
+
+def translation_problem(t: np.ndarray) -> str | None:
+    """Why ``t`` (3,) in mm is not a physically possible translation (not finite, or an entry beyond
+    :data:`MAX_TRANSLATION_MM`), or None when it is one."""
+    t = np.asarray(t, dtype=np.float64)
+    if not np.isfinite(t).all():
+        return f"holds NaN/inf: {t.tolist()}"
+    if np.abs(t).max(initial=0.0) > MAX_TRANSLATION_MM:
+        return f"has an entry beyond {MAX_TRANSLATION_MM:g} mm (|t| must be at most 10 km): {t.tolist()}"
+    return None
+
+
 #: BOP's box of an empty mask (scene_gt_info.json's ``bbox_obj`` / ``bbox_visib`` of an unseen instance).
 EMPTY_BOX = (-1, -1, -1, -1)
 

@@ -16,7 +16,7 @@ from hccepose.bop import (
     load_test_targets,
 )
 from hccepose.bop.models_dir import load_models_dir
-from hccepose.bop.targets import is_image_targets_file
+from hccepose.bop.targets import check_targets_exist, is_image_targets_file
 from hccepose.core.errors import MissingPathError
 from hccepose.core.io import atomic_write_json, atomic_write_text, check_complete, check_plain_name
 from hccepose.evaluate.coords import coordinate_accuracy
@@ -54,7 +54,7 @@ def evaluate_results(
     results = load_results_csv(results_csv)
     image_targets = _image_targets(dataset, split, targets_json)
     if targets_json and image_targets is None:
-        targets = load_test_targets(targets_json)
+        targets = check_targets_exist(load_test_targets(targets_json), dataset.split(split), set(dataset.models_info), str(targets_json))  # noqa: E501
     else:
         targets = default_targets(dataset, split)
     if not targets:

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from hccepose.bop import BopDataset, BopSplit, Detection, TestTarget, load_test_targets
+from hccepose.bop.targets import check_targets_exist
 from hccepose.config import ConfigError
 from hccepose.detect.boxes import BoxDetection, DetectionFile, DetectionSource, GTBoxes
 from hccepose.detect.files import select_for_targets
@@ -90,7 +91,10 @@ def target_images(dataset: BopDataset, split: str, targets_json: str | Path | No
     path = Path(targets_json) if targets_json else dataset.root / "test_targets_bop19.json"
     if path.is_file():
         by_image: dict[tuple[int, int], list[TestTarget]] = defaultdict(list)
-        for t in load_test_targets(path):
+        targets = load_test_targets(path)
+        if targets_json:  # a file the user gave: every target must name a scene, image and model of the dataset
+            check_targets_exist(targets, bop_split, set(dataset.models_info), str(path))
+        for t in targets:
             if t.obj_id in obj_ids and t.scene_id in scene_ids:
                 by_image[(t.scene_id, t.im_id)].append(t)
         if by_image or targets_json:
