@@ -60,3 +60,11 @@ def fraction(text: str) -> float:
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"must be in [0, 1], got {value}")
     return value
+
+
+def print_written(**paths: object) -> None:
+    """The paths a command wrote, one ``wrote NAME: PATH`` line each (None left out), printed at its end so that
+    a user (and the docs) can take the real names from there."""
+    for name, path in paths.items():
+        if path is not None:
+            print(f"wrote {name.replace('_', ' ')}: {path}")

@@ -17,7 +17,7 @@ import os
 import time
 
 from hccepose.cli import flags
-from hccepose.cli._args import check_device, fraction, positive_int
+from hccepose.cli._args import check_device, fraction, positive_int, print_written
 from hccepose.train.config import DetectorTrainConfig
 
 log = logging.getLogger(__name__)
@@ -76,6 +76,7 @@ def _train(args: argparse.Namespace) -> int:
         return 0
     print(json.dumps({"run_dir": str(r.run_dir), "checkpoint": str(r.checkpoint), "steps": r.steps,
                       "status": r.status, "final_loss": r.final_loss, "seconds": round(r.seconds, 1)}))
+    print_written(run_folder=r.run_dir, checkpoint=r.checkpoint)
     return 0
 
 
@@ -120,6 +121,7 @@ def _predict(args: argparse.Namespace) -> int:
     save_detections(args.out, dets)
     print(json.dumps({"out": args.out, "images": len(keys), "detections": len(dets), "images_without": empty,
                       "seconds": round(time.monotonic() - t0, 2)}))
+    print_written(detections=args.out)
     return 0
 
 
@@ -138,4 +140,5 @@ def _eval(args: argparse.Namespace) -> int:
     if args.out:
         atomic_write_json(args.out, scores)
     print(json.dumps(scores, indent=2))
+    print_written(scores=args.out)
     return 0

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from hccepose.evaluate.api import evaluate_results, write_scores
+from hccepose.cli._args import print_written
+from hccepose.evaluate.api import estimates_path, evaluate_results, write_scores
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -29,4 +30,6 @@ def run(args: argparse.Namespace) -> int:
     summary = {k: scores[k] for k in ("bop19", "add_s", "adi", "coords", "segm") if k in scores}
     print(json.dumps(summary, indent=2))
     print(f"scores written to {args.out}")
+    print_written(scores=args.out, per_estimate_scores=estimates_path(args.out) if estimates_path(args.out).is_file()
+                  else None)
     return 0

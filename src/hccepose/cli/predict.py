@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from hccepose.cli import flags
+from hccepose.cli._args import print_written
 from hccepose.inference.boxes import load_boxes_file
 from hccepose.inference.config import PredictConfig
 from hccepose.inference.predict import predict_image, predict_split
@@ -76,7 +77,11 @@ def run(args: argparse.Namespace) -> int:
     t = summary.timings
     stages = ", ".join(f"{k} {v['median_ms']:.1f}" for k, v in t.items()
                        if isinstance(v, dict) and v.get("median_ms") is not None and k != "image")
+    median = t.get("image", {}).get("median_ms")
+    median_text = "n/a" if median is None else f"{median:.1f}"
     print(f"{summary.n_estimates} estimates on {summary.n_images} images ({summary.n_failed_images} skipped); "
-          f"median per image {t.get('image', {}).get('median_ms')} ms ({stages} ms)")
-    print(f"results: {summary.results_csv}\nsegmentation: {summary.segmentation_json}")
+          f"median per image {median_text} ms ({stages} ms)")
+    out = Path(cfg.out)
+    print_written(prediction_folder=out, results=summary.results_csv, segmentation=summary.segmentation_json,
+                  run_record=out / "run.json" if (out / "run.json").is_file() else None)
     return 0

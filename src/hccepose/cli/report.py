@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from hccepose.cli._args import non_negative_int
+from hccepose.cli._args import non_negative_int, print_written
 from hccepose.core.io import check_plain_name
 from hccepose.report.page import write_report
 
@@ -34,4 +34,5 @@ def run(args: argparse.Namespace) -> int:
     index = write_report(args.pred_dir, scores_path=args.scores, dataset=args.dataset, split=args.split,
                          out_dir=args.out, samples=args.samples)
     print(f"report written to {index}")
+    print_written(report_folder=index.parent, report=index)
     return 0

@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+from pathlib import Path
 
 from hccepose.cli import flags
-from hccepose.synth.generate import SynthConfig, generate_split
+from hccepose.cli._args import print_written
+from hccepose.synth.generate import SPLIT_COMPLETE_FILE, SynthConfig, generate_split
 
 #: SynthConfig fields whose flags are written by hand below (every other field's flag is generated): ``out`` is
 #: required (no default); ``models_dir`` and ``objects`` are the two sources, exactly one of them required (a
@@ -33,4 +35,9 @@ def run(args: argparse.Namespace) -> int:
     cfg = SynthConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
     summary = generate_split(cfg)  # SynthError is a RuntimeError: the CLI's one error path reports it
     print(json.dumps(summary.as_dict()))
+    root = Path(cfg.out)
+    targets = root / "test_targets_bop19.json"
+    print_written(dataset=root, split=root / cfg.split, models=root / "models",
+                  test_targets=targets if cfg.is_test and targets.is_file() else None,
+                  completion_record=root / cfg.split / SPLIT_COMPLETE_FILE)
     return 0

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 
 from hccepose.bop.models_info import load_models_info
 from hccepose.cli import flags
-from hccepose.cli._args import check_device
+from hccepose.cli._args import check_device, print_written
 from hccepose.config import ConfigError
 from hccepose.core.io import check_plain_name
 from hccepose.model.names import CONDITIONINGS, DEFAULT_CONDITIONING
@@ -128,6 +128,9 @@ def _report(result: TrainResult, extra: dict | None = None) -> int:
     summary = {**result.summary(), **(extra or {})}
     if int(os.environ.get("RANK", "0")) == 0:
         print(json.dumps(summary))
+        metrics = Path(result.run_dir) / "metrics.jsonl"
+        print_written(run_folder=result.run_dir, last_checkpoint=result.last_checkpoint,
+                      best_checkpoint=result.best_checkpoint, metrics=metrics if metrics.is_file() else None)
     if result.status == "stopped":
         return exit_code(result.stop_signal if result.stop_signal != "peer" else None)
     return 0 if result.status in ("completed", "time_budget") else 1

@@ -21,7 +21,14 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--parts: {args.parts!r} names no known part; choose from {','.join(PARTS)}")
     from hccepose.inference.warmup import compile_kernels
 
-    seconds = compile_kernels(parts)
+    def on_part(i: int, part: str, seconds: float | None) -> None:
+        if seconds is None:
+            print(f"[{i + 1}/{len(parts)}] {part} kernels: compiling (a fresh install: up to a minute each) ...",
+                  flush=True)
+        else:
+            print(f"[{i + 1}/{len(parts)}] {part} kernels ready in {seconds:.1f} s", flush=True)
+
+    seconds = compile_kernels(parts, on_part)
     print("numba kernels compiled or loaded from the cache: " + ", ".join(f"{k} {v:.1f} s" for k, v in
                                                                           seconds.items()))
     return 0

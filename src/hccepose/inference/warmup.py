@@ -96,18 +96,24 @@ def _warm_rgbd(scene: dict) -> None:
 _WARMERS: dict[str, Callable[[dict], None]] = {"render": _warm_render, "pnp": _warm_pnp, "rgbd": _warm_rgbd}
 
 
-def compile_kernels(parts: tuple[str, ...] = PARTS) -> dict[str, float]:
+def compile_kernels(parts: tuple[str, ...] = PARTS,
+                    on_part: Callable[[int, str, float | None], None] | None = None) -> dict[str, float]:
     """Compile (or load from numba's cache) the kernels of ``parts`` (of :data:`PARTS`); seconds per part.
-    ValueError naming an unknown part."""
+    ``on_part(index, part, seconds)`` is called before each part (seconds None) and after it (its seconds), so a
+    caller can show progress. ValueError naming an unknown part."""
     unknown = [p for p in parts if p not in PARTS]
     if unknown:
         raise ValueError(f"unknown part(s) {unknown}; choose from {list(PARTS)}")
     scene = _scene()
     seconds = {}
-    for part in parts:
+    for i, part in enumerate(parts):
+        if on_part is not None:
+            on_part(i, part, None)
         t0 = time.perf_counter()
         _WARMERS[part](scene)
         seconds[part] = round(time.perf_counter() - t0, 2)
+        if on_part is not None:
+            on_part(i, part, seconds[part])
     return seconds
 
 
