@@ -206,3 +206,21 @@ def test_cli_models_writes_detected_symmetries_with_residuals(tmp_path):
     assert raw["2"]["symmetry_tolerance_mm"] == pytest.approx(0.02 * infos[2].diameter, rel=1e-4)
     assert main(["models", "--meshes", str(tmp_path / "box.ply"), "--out", str(out),
                  "--symmetry-tolerance", "0.02"]) == 2  # the tolerance without --detect-symmetries
+
+
+def test_colours_that_rule_out_the_shapes_symmetry_are_named():
+    """A box whose vertex colours follow the signs of x and y: the shape's three half turns fit, its colours rule
+    every one out, and the description says so; ignoring the colours keeps them."""
+    import trimesh
+
+    tm = trimesh.creation.box(extents=(60.0, 40.0, 20.0)).subdivide().subdivide()
+    v = np.asarray(tm.vertices, dtype=np.float64)
+    colours = np.zeros((len(v), 3), np.uint8)
+    colours[:, 0] = np.where(v[:, 0] > 0, 250, 10)
+    colours[:, 1] = np.where(v[:, 1] > 0, 250, 10)
+    mesh = Mesh(v, np.asarray(tm.faces, dtype=np.int64), vertex_colors=colours, uv=None, texture=None, name="box")
+    coloured = detect_symmetries(mesh, 0.01, samples=1500, reference_samples=10000)
+    plain = detect_symmetries(mesh, 0.01, samples=1500, reference_samples=10000, colour=False)
+    assert len(plain.discrete) == 3 and plain.colour_ruled_out == 0  # the three half turns of a box
+    assert coloured.discrete == [] and coloured.continuous == []
+    assert coloured.colour_ruled_out >= 3 and "the colours rule out" in coloured.describe()

@@ -55,6 +55,7 @@ class Symmetries:
     tolerance_mm: float = 0.0
     centre: np.ndarray = field(default_factory=lambda: np.zeros(3))
     coloured: bool = False
+    colour_ruled_out: int = 0  # rotations that fit the shape but not the colours (0 when colours are ignored)
 
     def describe(self) -> str:
         """One line: e.g. ``continuous about [0, 0, 1] + 1 discrete (residual <= 0.02 mm)``."""
@@ -62,6 +63,9 @@ class Symmetries:
         if self.discrete:
             parts.append(f"{len(self.discrete)} discrete")
         if not parts:
+            if self.colour_ruled_out:
+                return (f"none: the colours rule out {self.colour_ruled_out} rotation(s) that fit the shape "
+                        f"(ignore the colours to keep the shape's symmetries)")
             return "none"
         worst = max(self.discrete_residuals + self.continuous_residuals)
         return " + ".join(parts) + f" (residual <= {worst:.3g} mm, tolerance {self.tolerance_mm:.3g} mm)"
@@ -182,6 +186,7 @@ class _Detector:
         second = (np.einsum("f,fki,fkj->ij", area, x, x) + np.einsum("f,fi,fj->ij", area, s, s)) / (12.0 * total)
         self.moments, self.axes = np.linalg.eigh(second)  # ascending; columns are the axes
         self.tested: list[tuple[np.ndarray, _Test]] = []
+        self.colour_ruled_out = 0  # turns whose surface fits but whose colours do not
         self.screen = self.s.query[:: max(1, len(self.s.query) // 300)]
         self.refine_points = self.s.query[:: max(1, len(self.s.query) // 600)]
 
@@ -204,6 +209,8 @@ class _Detector:
         if self.s.coloured and np.isfinite(residual):
             diff = np.abs(self.s.colours(face, bary) - self.s.query_colours).max(axis=1)
             mismatch = float((diff > self.colour_delta).mean())
+            if residual <= self.tol and mismatch > self.colour_fraction:
+                self.colour_ruled_out += 1
         return _Test(residual, mismatch, residual <= self.tol and mismatch <= self.colour_fraction)
 
     def cheap(self, axis: np.ndarray, angle: float, fine: bool = False) -> float:
@@ -372,6 +379,7 @@ def detect_symmetries(mesh: Mesh, tolerance: float = 0.01, *, colour: bool = Tru
             continue
         out.discrete.append(_rigid(R, det.centre))
         out.discrete_residuals.append(t.residual)
+    out.colour_ruled_out = det.colour_ruled_out
     return out
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import time
 from pathlib import Path
 
 from hccepose.bop import ModelInfo, load_models_info
@@ -51,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="find each mesh's rotation symmetries (discrete and continuous, colours included where "
                              "the mesh has them) and write them, with the measured residuals (mm), into "
                              "models_info.json in place of any given ones")
+    parser.add_argument("--ignore-colours", action="store_true",
+                        help="with --detect-symmetries: the shape alone decides (a coloured or textured mesh's "
+                             "colours do not rule a symmetry out)")
     parser.add_argument("--symmetry-tolerance", type=float, metavar="FRACTION",
                         help=f"with --detect-symmetries: the largest surface distance a symmetry may leave, as a "
                              f"fraction of the diameter (default {DEFAULT_SYMMETRY_TOLERANCE})")
@@ -119,7 +123,10 @@ def run(args: argparse.Namespace) -> int:
     if detect and not (0 < tolerance < 1):
         raise ValueError(f"--symmetry-tolerance: a fraction of the diameter in (0, 1), got {tolerance}")
     meshes, infos = build_models(args.meshes, args.builtin, args.scale, args.ids)
-    detected = detect_all(meshes, infos, tolerance) if detect else {}
+    ignore_colours = bool(getattr(args, "ignore_colours", False))
+    if ignore_colours and not detect:
+        raise ValueError("--ignore-colours needs --detect-symmetries")
+    detected = detect_all(meshes, infos, tolerance, colour=not ignore_colours) if detect else {}
     problems = {obj_id: mesh_problems(m) for obj_id, m in meshes.items()}
     for obj_id, found in problems.items():
         for problem in found:
@@ -138,17 +145,26 @@ def run(args: argparse.Namespace) -> int:
               f"size {' x '.join(f'{s:.1f}' for s in info.size_xyz)} mm  faces {len(meshes[obj_id].faces)}  "
               f"symmetries {sym}" + (f"  WARNING {len(problems[obj_id])} problem(s)" if problems[obj_id] else ""))
     for obj_id, found in detected.items():
-        print(f"obj {obj_id:6d}  detected symmetries: {found.describe()}")
+        text = found.describe()
+        if found.colour_ruled_out and not found.discrete and not found.continuous:
+            text = text.replace("ignore the colours", "--ignore-colours")
+        print(f"obj {obj_id:6d}  detected symmetries: {text}")
     print("object ids: " + ", ".join(f"{meshes[i].name} -> {i}" for i in infos))
     print(f"wrote {len(meshes)} models and {info_path}")
     return 0
 
 
-def detect_all(meshes: dict[int, Mesh], infos: dict[int, ModelInfo], tolerance: float) -> dict[int, Symmetries]:
-    """Detect each mesh's symmetries and put them into its ModelInfo (in place, replacing given ones)."""
+def detect_all(meshes: dict[int, Mesh], infos: dict[int, ModelInfo], tolerance: float,
+               colour: bool = True) -> dict[int, Symmetries]:
+    """Detect each mesh's symmetries (``colour``: the colours must match too) and put them into its ModelInfo (in
+    place, replacing given ones); one progress line per mesh before its search."""
     found: dict[int, Symmetries] = {}
-    for obj_id, mesh in meshes.items():
-        found[obj_id] = detect_symmetries(mesh, tolerance)
+    for k, (obj_id, mesh) in enumerate(meshes.items()):
+        print(f"[{k + 1}/{len(meshes)}] detecting the symmetries of object {obj_id} ({mesh.name}, "
+              f"{len(mesh.faces)} faces{', colours ignored' if not colour else ''}) ...", flush=True)
+        t0 = time.perf_counter()
+        found[obj_id] = detect_symmetries(mesh, tolerance, colour=colour)
+        print(f"[{k + 1}/{len(meshes)}] object {obj_id}: {time.perf_counter() - t0:.1f} s", flush=True)
         old = infos[obj_id]
         if old.is_symmetric:
             log.info("object %d (%s): the given symmetries (%d discrete, %d continuous) are replaced by the "
