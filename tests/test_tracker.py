@@ -186,3 +186,29 @@ def test_bad_frames_and_cameras_are_clear_errors():
         Tracker(FakeEstimator(frames), K, obj_ids=(5,))
     with pytest.raises(ConfigError, match="lost_after"):
         TrackSettings(lost_after=0)
+
+
+def test_the_estimator_hands_each_prior_to_its_crops_pnp(monkeypatch):
+    """Estimator.estimate(priors=...): detection j's prior reaches the PnP of detection j (and no prior: None)."""
+    from pathlib import Path
+
+    from hccepose.inference import estimator as estimator_module
+    from hccepose.inference.estimator import Estimator
+
+    est = Estimator.from_checkpoints([Path(__file__).parent / "data" / "checkpoint_v1_lite.pt"])
+    seen = []
+    real = estimator_module.solve_pose
+
+    def spy(*args, prior=None, **kwargs):
+        seen.append(prior)
+        return real(*args, prior=prior, **kwargs)
+
+    monkeypatch.setattr(estimator_module, "solve_pose", spy)
+    image = np.random.default_rng(0).integers(0, 255, (H, W, 3), dtype=np.uint8)
+    dets = [BoxDetection(1, (10.0, 10.0, 40.0, 40.0)), BoxDetection(1, (100.0, 60.0, 50.0, 40.0))]
+    priors = [None, (np.eye(3), np.array([1.0, 2.0, 300.0]))]
+    est.estimate(image, K, dets, priors=priors)
+    assert seen[0] is None and seen[1][1].tolist() == [1.0, 2.0, 300.0]
+    seen.clear()
+    est.estimate(image, K, dets)
+    assert seen == [None, None]

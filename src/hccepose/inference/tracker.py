@@ -22,6 +22,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -121,8 +122,6 @@ class Tracker:
         """``K`` (3, 3) of the frames; ``image_size`` (width, height) when known (else the first frame's): a
         frame of another size raises ValueError, as does a principal point outside the frame. ``overrides``:
         TrackSettings fields over ``settings``."""
-        import dataclasses
-
         self.estimator = estimator
         self.K = check_intrinsics(K)
         base = settings if settings is not None else TrackSettings()
