@@ -185,3 +185,5 @@ def test_detector_eval_agrees_with_eval(scored, tmp_path):
     assert det["AP"] == pytest.approx(scores["bbox"]["AP"], abs=1e-12)
     assert det["segm"]["AP"] == pytest.approx(scores["segm"]["AP"], abs=1e-12)
     assert det["bbox_visib"]["AP"] != pytest.approx(det["AP"], abs=1e-6)  # the +1 px widths matter here
+    assert det["leaderboard"] == "bbox_amodal" and det["box_type"] == "modal"  # the toolkit's default: amodal
+    assert scores["bbox"]["leaderboard"] == "bbox_amodal" and 0.0 <= det["bbox_amodal"]["AP"] <= 1.0

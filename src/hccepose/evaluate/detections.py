@@ -2,7 +2,8 @@
 
 :func:`detection_scores` is what ``hccepose detector eval`` and the demo report: BOP's 2D detection task
 (:mod:`hccepose.evaluate.coco2d`: modal boxes of the visible masks at the top level, ``box_type`` naming them;
-``bbox_amodal`` and, for detections with masks, ``segm`` beside) and, as ``bbox_visib``, the earlier figure below.
+``bbox_amodal`` and, for detections with masks, ``segm`` beside; ``leaderboard`` names ``bbox_amodal``, the
+block the BOP 2D detection leaderboard scores) and, as ``bbox_visib``, the earlier figure below.
 
 :func:`coco_box_ap` (the ``bbox_visib`` figure): the ground truth is every GT instance's ``bbox_visib``
 (scene_gt_info, no + 1 in the width) of the evaluated objects; instances
@@ -25,6 +26,10 @@ import numpy as np
 from hccepose.bop import BopSplit, Detection
 
 log = logging.getLogger(__name__)
+
+LEADERBOARD_KEY = "bbox_amodal"
+"""The block whose AP the BOP 2D detection leaderboard reports: the toolkit's ``eval_bop22_coco.py`` and
+``calc_gt_coco.py`` default to ``bbox_type`` "amodal" (``scene_gt_coco.json``, boxes of the full masks)."""
 
 
 @dataclass
@@ -62,8 +67,9 @@ def detection_scores(split: BopSplit, detections: Sequence[Detection], images: I
                      with_segm: bool | None = None) -> dict:
     """BOP 2D detection scores of ``detections`` on ``images``: AP / AP50 / AP75 / per_object / n_gt of the modal
     boxes (``box_type`` "modal"), n_images, n_detections, skipped; ``bbox_amodal`` (with ``mask/``), ``segm`` (for
-    detections with masks, or ``with_segm``) and ``bbox_visib`` (:func:`coco_box_ap` against scene_gt_info's
-    ``bbox_visib``)."""
+    detections with masks, or ``with_segm``), ``bbox_visib`` (:func:`coco_box_ap` against scene_gt_info's
+    ``bbox_visib``) and ``leaderboard``: the name of the block to compare with the BOP 2D detection
+    leaderboard (:data:`LEADERBOARD_KEY`; None without ``mask/``, as no block is then scored its way)."""
     from hccepose.evaluate.coco2d import bop_2d_scores
 
     images = sorted(set(images))
@@ -77,6 +83,7 @@ def detection_scores(split: BopSplit, detections: Sequence[Detection], images: I
     for key, block in bop.items():
         out[key] = {k: block[k] for k in ("AP", "AP50", "AP75", "n_gt", "n_ignored", "per_object")}
     out["bbox_visib"] = {k: old[k] for k in ("AP", "AP50", "AP75", "n_gt", "per_object")}
+    out["leaderboard"] = LEADERBOARD_KEY if LEADERBOARD_KEY in out else None
     return out
 
 
