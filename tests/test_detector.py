@@ -187,7 +187,9 @@ def test_train_predict_eval_resume(tiny, tmp_path, capsys):
     assert _train(tiny, run, 3, "--resume") == 0
     ckpt = load_detector_checkpoint(run)
     assert ckpt["step"] == 3 and ckpt["config"].obj_ids == (1,) and ckpt["config"].preset == "cpu"
-    assert [json.loads(line)["step"] for line in (run / "metrics.jsonl").read_text().splitlines()] == [2, 3]
+    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records if r["kind"] == "train"] == [2, 3]
+    assert [(r["step"], r["status"]) for r in records if r["kind"] == "end"] == [(2, "completed"), (3, "completed")]
     out = tmp_path / "dets.json"
     assert main(["detector", "predict", "--dataset", str(tiny), "--split", "test", "--checkpoint", str(run),
                  "--out", str(out), "--min-score", "0", "--top-k", "2"]) == 0

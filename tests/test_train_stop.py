@@ -1,4 +1,4 @@
-"""A training stopped by SIGTERM writes its final last.pt and a ``stopped`` record (signal, step) in
+"""A training (pose or detector) stopped by SIGTERM / Ctrl-C writes its final last.pt and a ``stopped`` record (signal, step) in
 metrics.jsonl and exits 128 + 15; a time-budgeted run's progress keeps a fixed step total, the budget apart."""
 
 from __future__ import annotations
@@ -54,6 +54,39 @@ def test_sigterm_leaves_a_final_checkpoint_and_a_stopped_record(tmp_path):
     assert load_checkpoint(out / "last.pt").step == stopped[0]["step"]  # the final checkpoint, at the stop
     summary = json.loads([ln for ln in output.splitlines() if ln.startswith("{")][-1])
     assert summary["status"] == "stopped" and summary["signal"] == "SIGTERM"
+
+
+def test_sigterm_stops_the_detector_trainer_with_its_checkpoint_and_record(tmp_path):
+    root = tiny_dataset(tmp_path / "ds", {"train_pbr": 1}, images_per_scene=2, width=96, height=72, distractors=0)
+    out = tmp_path / "det"
+    cmd = [sys.executable, "-m", "hccepose.cli", "detector", "train", "--dataset", str(root), "--batch-size", "2",
+           "--iterations", "100000", "--workers", "0", "--log-interval", "1", "--checkpoint-interval", "100000",
+           "--no-tensorboard", "--no-progress", "--threads", "1", "--device", "cpu", "--out", str(out)]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
+    try:
+        deadline = time.monotonic() + 120
+        while not [r for r in _records(out / "metrics.jsonl") if r["kind"] == "train" and r["step"] >= 2]:
+            assert proc.poll() is None, proc.stdout.read().decode()
+            assert time.monotonic() < deadline, "training did not start"
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        output = proc.communicate(timeout=120)[0].decode()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 128 + signal.SIGINT, output
+    records = _records(out / "metrics.jsonl")
+    stopped = [r for r in records if r["kind"] == "stopped"]
+    assert len(stopped) == 1 and stopped[0]["signal"] == "SIGINT", records[-3:]
+    assert records[-1]["kind"] == "end" and records[-1]["status"] == "stopped"
+    assert 2 <= stopped[0]["step"] < 100000
+    from hccepose.detect.checkpoint import load_detector_checkpoint
+
+    ckpt = load_detector_checkpoint(out)
+    assert ckpt["step"] == stopped[0]["step"] and ckpt["status"] == "stopped"  # the final checkpoint, at the stop
+    summary = json.loads([ln for ln in output.splitlines() if ln.startswith("{")][-1])
+    assert summary["status"] == "stopped" and summary["signal"] == "SIGINT"
 
 
 def test_time_budget_bar_keeps_its_step_total_and_shows_the_budget(caplog):

@@ -75,8 +75,13 @@ def _train(args: argparse.Namespace) -> int:
     if int(os.environ.get("RANK", "0")) != 0:  # under torchrun, one summary (rank 0's)
         return 0
     print(json.dumps({"run_dir": str(r.run_dir), "checkpoint": str(r.checkpoint), "steps": r.steps,
-                      "status": r.status, "final_loss": r.final_loss, "seconds": round(r.seconds, 1)}))
+                      "status": r.status, "final_loss": r.final_loss, "seconds": round(r.seconds, 1),
+                      **({"signal": r.stop_signal} if r.status == "stopped" else {})}))
     print_written(run_folder=r.run_dir, checkpoint=r.checkpoint)
+    if r.status == "stopped":
+        from hccepose.train.stop import exit_code
+
+        return exit_code(r.stop_signal if r.stop_signal != "peer" else None)
     return 0
 
 

@@ -15,6 +15,8 @@
 - Checkpoint: ``RUN/detector.pt``, written atomically every ``checkpoint_interval`` steps and at the end (a
   dict: format, config (the network's, with obj_ids and preset), train settings, model, optimizer, step,
   status, dataset); ``resume`` continues from it.
+- SIGTERM / Ctrl-C (:mod:`.stop`): the loop ends after the step in flight, the final checkpoint is written with
+  status "stopped" and metrics.jsonl gets a ``stopped`` record (signal, step) before its ``end`` record.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ from hccepose.train.distributed import (
 from hccepose.train.logs import MetricsLogger, ProgressBar
 from hccepose.train.precision import adam_optimizer, amp_enabled, autocast_context
 from hccepose.train.schedule import lr_factor, progress
+from hccepose.train.stop import StopRequest, stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -67,10 +70,11 @@ class DetectorTrainResult:
     run_dir: Path
     checkpoint: Path
     steps: int
-    status: str  # "completed" | "time_budget"
+    status: str  # "completed" | "time_budget" | "stopped" (a signal: stop_signal)
     final_loss: float | None
     seconds: float
     history: list[dict]
+    stop_signal: str | None = None  # what a "stopped" run stopped on ("SIGTERM", "SIGINT"; "peer": another rank)
 
 
 @dataclass
@@ -258,46 +262,62 @@ def train_detector(cfg: DetectorTrainConfig, resume: bool = False) -> DetectorTr
                           log_seconds=30.0 if ctx.main else None, budget_minutes=cfg.minutes)
         governor = ThreadGovernor(fixed=cfg.threads) if device.type == "cpu" else None
         amp = amp_enabled(cfg.amp, device)
-        window, t_run, bad_in_row = [], time.monotonic(), 0
+        window, t_run, bad_in_row, stop_signal = [], time.monotonic(), 0, None
         net.train()
-        for images, heat, boxes, weight in loader:
-            frac = progress(step, time.monotonic() - t_run, cfg, ctx, device)
-            if cfg.minutes is not None and frac >= 1.0:  # the same on every rank (progress is all-reduced)
-                status = "time_budget"
-                break
-            for g in opt.param_groups:
-                g["lr"] = cfg.lr * lr_factor(cfg, step, frac)
-            losses = _train_step(net, opt, (images, heat, boxes, weight), net_cfg, cfg, device, amp, ctx)
-            step += 1
-            if losses is None:  # the batch is used up without an update (a resumed run skips it too)
-                bad_in_row += 1
-                if bad_in_row >= 10:
-                    raise RunError(f"detector training diverged: 10 non-finite losses in a row by step {step}")
-                continue
-            bad_in_row = 0
-            window.append(losses)
-            if governor is not None:
-                governor.step_done()
-            if step % cfg.log_interval == 0 or step == cfg.iterations:
-                rec = {"kind": "train", "step": step, "lr": opt.param_groups[0]["lr"],
-                       "seconds": time.monotonic() - t0,
-                       **{k: float(np.mean([w[k] for w in window])) for k in window[0]}}
-                loss_value = rec["loss"]
-                history.append(rec)
-                logger.write(rec)
-                window = []
-            bar.update(window[-1]["loss"] if window else loss_value)
-            if step % cfg.checkpoint_interval == 0 and ctx.main:
-                _save(run_dir, net, opt, net_cfg, step, "running", meta)
+        with stop_on_signals() as stop:
+            for images, heat, boxes, weight in loader:
+                frac = progress(step, time.monotonic() - t_run, cfg, ctx, device)
+                if cfg.minutes is not None and frac >= 1.0:  # the same on every rank (progress is all-reduced)
+                    status = "time_budget"
+                    break
+                if _stop_asked(stop, ctx, device):
+                    status, stop_signal = "stopped", stop.signal or "peer"
+                    break
+                for g in opt.param_groups:
+                    g["lr"] = cfg.lr * lr_factor(cfg, step, frac)
+                losses = _train_step(net, opt, (images, heat, boxes, weight), net_cfg, cfg, device, amp, ctx)
+                step += 1
+                if losses is None:  # the batch is used up without an update (a resumed run skips it too)
+                    bad_in_row += 1
+                    if bad_in_row >= 10:
+                        raise RunError(f"detector training diverged: 10 non-finite losses in a row by step {step}")
+                    continue
+                bad_in_row = 0
+                window.append(losses)
+                if governor is not None:
+                    governor.step_done()
+                if step % cfg.log_interval == 0 or step == cfg.iterations:
+                    rec = {"kind": "train", "step": step, "lr": opt.param_groups[0]["lr"],
+                           "seconds": time.monotonic() - t0,
+                           **{k: float(np.mean([w[k] for w in window])) for k in window[0]}}
+                    loss_value = rec["loss"]
+                    history.append(rec)
+                    logger.write(rec)
+                    window = []
+                bar.update(window[-1]["loss"] if window else loss_value)
+                if step % cfg.checkpoint_interval == 0 and ctx.main:
+                    _save(run_dir, net, opt, net_cfg, step, "running", meta)
         bar.close()
-        logger.close()
         if ctx.main:
             _save(run_dir, net, opt, net_cfg, step, status, meta)
+        if status == "stopped":
+            logger.write({"kind": "stopped", "step": step, "signal": stop_signal})
+            log.warning("detector training stopped by %s at step %d: %s written", stop_signal, step,
+                        run_dir / CHECKPOINT_NAME)
+        logger.write({"kind": "end", "step": step, "status": status, "seconds": time.monotonic() - t0})
+        logger.close()
         barrier(ctx)
         return DetectorTrainResult(run_dir, run_dir / CHECKPOINT_NAME, step, status, loss_value,
-                                   time.monotonic() - t0, history)
+                                   time.monotonic() - t0, history, stop_signal)
     finally:
         close_distributed(ctx)
+
+
+def _stop_asked(stop: StopRequest, ctx: DistContext, device: torch.device) -> bool:
+    """True when a stop signal reached this process (under DDP: any rank, so that all stop together)."""
+    if ctx.enabled:
+        return not all_true(stop.signal is None, ctx, device)
+    return stop.signal is not None
 
 
 def _train_step(net: torch.nn.Module, opt: torch.optim.Optimizer, batch: list[torch.Tensor],
