@@ -216,6 +216,20 @@ PRED = "predict --checkpoints {base}/junk.bin --dataset {base}/ds --gt-boxes --o
 TRAIN = "train --dataset {base}/ds --obj-id 1 --split test --preset lite --iterations 1 --workers 0 --out {out}"
 DEMO = "demo --out {out} --iterations 2 --train-scenes 1 --test-scenes 1"
 
+TRACK = "track --checkpoints {base}/junk.bin --detector {base}/junk.bin --out {out}"
+
+
+def _track_files(case: Path) -> None:
+    """A file named .mp4 that is no video, a good and a 2 x 2 camera matrix, a folder of one black frame."""
+    import cv2
+
+    (case / "v.mp4").write_text("not a video\n")
+    (case / "k.json").write_text(json.dumps({"cam_K": [500, 0, 48, 0, 500, 36, 0, 0, 1]}))
+    (case / "k22.json").write_text("[[1, 0], [0, 1]]")
+    (case / "frames").mkdir()
+    cv2.imwrite(str(case / "frames" / "000000.png"), np.zeros((72, 96, 3), np.uint8))
+
+
 CASES = [
     # ---- synth
     Case("synth split dot", SYN + " --split . --overwrite", words=("--split", "plain name")),
@@ -428,6 +442,20 @@ CASES = [
     Case("detector eval plain coco, no map", "detector eval --dataset {base}/ds --split test --detections "
          "{case}/coco.json", words=("--image-map",), setup=lambda c: (c / "coco.json").write_text(
              '[{"image_id": 1, "category_id": 1, "bbox": [0, 0, 5, 5], "score": 0.5}]')),
+    # ---- synth-merge
+    Case("synth-merge shard spec", "synth-merge 1/2 --out {out}", words=("shard folder not found", "1/2")),
+    Case("synth-merge missing shard", "synth-merge {case}/none/shard-1-of-2 --out {out}",
+         words=("shard folder not found", "shard-1-of-2")),
+    Case("synth-merge not a shard", "synth-merge {case}/plain --out {out}", words=("not a finished shard",
+                                                                                     "shard.json"),
+         setup=_user_folder("plain", "mine.txt"), keep=("plain/mine.txt",)),
+    # ---- track
+    Case("track video not a video", TRACK + " --video {case}/v.mp4 --camera {case}/k.json",
+         words=("--video", "not a video"), setup=_track_files),
+    Case("track video missing", TRACK + " --video {case}/none.mp4 --camera {case}/k.json",
+         words=("--video", "no such file"), setup=_track_files),
+    Case("track camera 2x2", TRACK + " --frames {case}/frames --camera {case}/k22.json",
+         words=("--camera", "3 x 3", "(2, 2)"), setup=_track_files),
     # ---- warmup
     Case("warmup unknown part", "warmup --parts pnp,gpu", words=("--parts", "render,pnp,rgbd")),
     # ---- the command itself
