@@ -11,7 +11,8 @@
    their object (nearest box centre first, one each) or start new ones (up to ``max_instances`` per object).
 3. One :meth:`Estimator.estimate` call for all boxes, each PnP seeded with its track's predicted pose
    (``priors``; with depth, the ICP starts from it when the PnP finds none).
-4. The confidence gate: a pose that succeeded with PnP confidence >= ``keep_confidence`` keeps its track
+4. The confidence gate: a pose that succeeded (PnP confidence >= the estimator's ``min_confidence``) with
+   confidence >= ``keep_confidence`` (default 0: success alone) keeps its track
    ("tracked"); otherwise the track coasts on its prediction ("coasting", no pose returned) and after
    ``lost_after`` such frames in a row is "lost" (kept for re-identification by the detector). Two kept
    tracks of one object whose boxes overlap by more than ``duplicate_iou`` are one instance: the
@@ -55,8 +56,8 @@ class TrackSettings:
                                                          "estimator has a network for)", min=1)
     max_instances: int = setting(4, help="tracks per object (instances followed at once)", min=1)
     min_score: float = setting(0.3, help="detector boxes below this score start or re-find no track", min=0, max=1)
-    keep_confidence: float = setting(0.15, help="a tracked pose whose PnP confidence is below this is a miss",
-                                     min=0, max=1)
+    keep_confidence: float = setting(0.0, help="a pose whose PnP confidence is below this is a miss (besides "
+                                              "the PnP's own min_confidence: a pose must succeed)", min=0, max=1)
     lost_after: int = setting(2, help="misses in a row after which a track is lost (the detector looks for it)",
                               min=1)
     box_margin: float = setting(0.05, help="the projected box grown by this share of its size on each side", min=0)
