@@ -94,3 +94,172 @@ def test_a_seed_gives_the_same_image_and_another_seed_noise_differs(rendered):
     other = render_cycles(objs, K, W, H, lights, CyclesSettings(samples=2, threads=2, seed=4, denoise=False))
     assert not np.array_equal(other.rgb, img.rgb)
     assert img.rgb[img.index == 1].mean() > 20  # lit, not black
+
+
+# --- synth --renderer cycles: scenes after BOP's PBR recipe (synth.pbr_scene) ---
+
+SW, SH = 96, 72
+
+
+def _split_settings(out, renderer: str, **kw):
+    from hccepose.synth.generate import SynthConfig
+    from hccepose.synth.objects import DEFAULT_OBJECT
+
+    base = dict(out=out, split="test", objects=(DEFAULT_OBJECT,), scenes=1, images_per_scene=2, seed=5, width=SW,
+                height=SH, targets_per_scene=(3, 3), distractors=2, renderer=renderer, samples=1, progress=False)
+    return SynthConfig(**{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def cycles_split(tmp_path_factory):
+    from hccepose.synth.generate import generate_split
+
+    out = tmp_path_factory.mktemp("cycles") / "ds"
+    generate_split(_split_settings(out, "cycles"))
+    return out
+
+
+def test_cycles_without_bpy_is_a_config_error_naming_the_extra_and_writes_nothing(tmp_path, monkeypatch):
+    import hccepose.synth.generate as gen
+    from hccepose.core.errors import ConfigError, RunError
+
+    def missing():
+        raise RunError('install the extra with pip install -e ".[pbr]"')
+
+    monkeypatch.setattr(gen, "require_bpy", missing)
+    with pytest.raises(ConfigError, match=r"\[pbr\]") as err:
+        gen.generate_split(_split_settings(tmp_path / "ds", "cycles"))
+    assert err.value.field == "renderer"
+    assert not (tmp_path / "ds").exists()
+
+
+def test_cycles_and_video_together_are_refused(tmp_path):
+    from hccepose.core.errors import ConfigError
+
+    with pytest.raises(ConfigError) as err:
+        _split_settings(tmp_path, "cycles", video=True)
+    assert err.value.field == "renderer"
+
+
+def _tree(root):
+    """Relative file names and, for JSON files, their keys (top level and one level down)."""
+    import json
+
+    names, keys = set(), {}
+    for p in sorted(root.rglob("*")):
+        if p.is_file():
+            rel = str(p.relative_to(root))
+            names.add(rel)
+            if p.suffix == ".json" and p.parent.name != "models" and p.parent.name != "models_eval":
+                data = json.loads(p.read_text())
+                inner = data if isinstance(data, dict) else {}
+                keys[rel] = sorted(data) if isinstance(data, dict) else [sorted(x) for x in data]
+                for v in inner.values():
+                    if isinstance(v, list) and v and isinstance(v[0], dict):
+                        keys[rel + "/inner"] = sorted(v[0])
+                    elif isinstance(v, dict):
+                        keys[rel + "/inner"] = sorted(v)
+    return names, keys
+
+
+@needs_bpy
+def test_a_cycles_split_has_the_files_and_keys_of_a_raster_split(cycles_split, tmp_path):
+    from hccepose.synth.generate import generate_split
+
+    generate_split(_split_settings(tmp_path / "ds", "raster"))
+    names_c, keys_c = _tree(cycles_split)
+    names_r, keys_r = _tree(tmp_path / "ds")
+    assert {n for n in names_c if not n.startswith("models")} == {n for n in names_r if not n.startswith("models")}
+    assert "test/000000/rgb/000001.png" in names_c and "test/synth.json" in names_c
+    assert "test/000000/mask_visib/000001_000002.png" in names_c
+    assert keys_c.keys() == keys_r.keys()
+    for k in keys_c:
+        if "owned" not in k and "marker" not in k:  # the split's marker records the settings that differ
+            assert keys_c[k] == keys_r[k], k
+
+
+def _world_poses(split):
+    from hccepose.bop import load_scene_camera, load_scene_gt
+
+    scene = split / "test" / "000000"
+    cams, gts = load_scene_camera(scene / "scene_camera.json"), load_scene_gt(scene / "scene_gt.json")
+    out = {}
+    for im_id, insts in gts.items():
+        c = cams[im_id]
+        out[im_id] = [(g.obj_id, c.R_w2c.T @ g.R, c.R_w2c.T @ (g.t - c.t_w2c)) for g in insts]
+    return out
+
+
+@needs_bpy
+def test_dropped_objects_rest_inside_the_box_without_interpenetrating(cycles_split):
+    from scipy.spatial import ConvexHull
+
+    from hccepose.synth.objects import DEFAULT_OBJECT, builtin_object
+    from hccepose.synth.pbr_scene import PbrParams
+
+    mesh, info = builtin_object(DEFAULT_OBJECT)
+    half = PbrParams().room_half * info.diameter
+    poses = _world_poses(cycles_split)
+    first = poses[0]
+    for insts in poses.values():  # every camera sees the same world
+        for (_, R0, t0), (_, R, t) in zip(first, insts):
+            assert np.allclose(R0, R, atol=1e-5) and np.allclose(t0, t, atol=1e-2)
+    posed = [mesh.vertices @ R.T + t for _, R, t in first]
+    assert len(posed) == 3
+    for X in posed:
+        assert X[:, 2].min() > -1.0 and X[:, 2].min() < 5.0  # on the floor (z = 0), within the margin
+        assert np.abs(X[:, :2]).max() < half
+    for a in range(len(posed)):  # Bullet's convex hull shapes: no point of one inside another's hull
+        for b in range(len(posed)):
+            if a != b:
+                eq = ConvexHull(posed[b]).equations
+                dist = (posed[a] @ eq[:, :3].T + eq[:, 3]).max(axis=1)  # > 0 outside the hull
+                assert dist.min() > -2.0, (a, b, dist.min())
+
+
+@needs_bpy
+def test_the_same_seed_gives_the_same_scene_gt(cycles_split, tmp_path):
+    from hccepose.synth.generate import generate_split
+
+    generate_split(_split_settings(tmp_path / "ds", "cycles"))
+    for name in ("scene_gt.json", "scene_camera.json", "rgb/000001.png"):
+        a = (cycles_split / "test" / "000000" / name).read_bytes()
+        assert a == (tmp_path / "ds" / "test" / "000000" / name).read_bytes(), name
+    generate_split(_split_settings(tmp_path / "other", "cycles", seed=6))
+    assert (tmp_path / "other" / "test" / "000000" / "scene_gt.json").read_bytes() != \
+        (cycles_split / "test" / "000000" / "scene_gt.json").read_bytes()
+
+
+@needs_bpy
+def test_the_index_pass_of_the_written_scene_agrees_with_mask_visib(cycles_split):
+    import cv2
+
+    from hccepose.bop import mask_filename
+    from hccepose.synth.cycles import CyclesSettings
+    from hccepose.synth.generate import camera_matrix, load_objects
+    from hccepose.synth.pbr_scene import PbrParams, pbr_view, render_pbr, sample_pbr_camera, sample_pbr_scene
+    from hccepose.synth.scene import LayoutParams
+    from hccepose.synth.textures import TextureSource
+
+    cfg = _split_settings(cycles_split, "cycles")  # the scene again from its seed, as synth draws it
+    meshes, infos, ids = load_objects(cfg)
+    K = camera_matrix(cfg)
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0]))
+    layout = LayoutParams(targets_per_scene=(3, 3), distractors=2)
+    scene = sample_pbr_scene(rng, meshes, {i: infos[i].diameter for i in ids}, ids, layout, PbrParams(),
+                             TextureSource())
+    view = None
+    while view is None:
+        cam = sample_pbr_camera(rng, scene, K[1, 1], SH, layout, PbrParams())
+        view = None if cam is None else pbr_view(scene, cam, K, SW, SH, 5.0, cfg.min_visib, 4 * SW * SH)
+    img = render_pbr(scene, cam, K, SW, SH, CyclesSettings(samples=1, seed=int(rng.integers(2**31))))
+    written = cv2.imread(str(cycles_split / "test" / "000000" / "rgb" / "000000.png"))[:, :, ::-1]
+    assert np.array_equal(img.rgb, written)
+    checked = 0
+    for k in range(len(scene.targets)):
+        visib = cv2.imread(str(cycles_split / "test" / "000000" / "mask_visib" / mask_filename(0, k)), 0) > 0
+        ours = img.index == k + 1
+        if visib.sum() >= 100:
+            assert (ours & visib).sum() / (ours | visib).sum() >= 0.98
+            checked += 1
+    assert checked >= 1

@@ -21,6 +21,8 @@ from hccepose.synth.exr import read_exr
 
 #: the devices Cycles can render on (``--device``)
 CYCLES_DEVICES = ("cpu", "cuda", "optix")
+#: the procedural textures of :class:`PbrMaterial` (Blender's noise, voronoi, brick and wave texture nodes)
+PBR_TEXTURES = ("noise", "voronoi", "brick", "wave")
 #: Blender units are metres
 _MM = 1e-3
 _SENSOR_MM = 36.0
@@ -95,10 +97,26 @@ class CyclesImage:
     depth: np.ndarray
 
 
+@dataclass(frozen=True)
+class PbrMaterial:
+    """A procedural Principled BSDF: the ``texture`` (one of PBR_TEXTURES) at ``scale`` (pattern repeats per
+    metre, in object coordinates) mixes linear RGB ``colour_a`` and ``colour_b``; ``roughness``, ``metallic`` and
+    ``specular`` in [0, 1]."""
+
+    texture: str
+    colour_a: tuple[float, float, float]
+    colour_b: tuple[float, float, float]
+    scale: float
+    roughness: float
+    metallic: float
+    specular: float
+
+
 @dataclass
 class PosedObject:
     """A mesh at (R, t) in the camera frame (mm); ``pass_index`` > 0 tags it in the index pass; ``roughness``,
-    ``specular`` and ``metallic`` in [0, 1] for its Principled BSDF."""
+    ``specular`` and ``metallic`` in [0, 1] for its Principled BSDF (with the mesh's colours or texture), or a
+    procedural ``material`` instead; ``emission`` (r, g, b, strength): a light-emitting surface instead."""
 
     mesh: Mesh
     R: np.ndarray
@@ -107,6 +125,8 @@ class PosedObject:
     roughness: float = 0.5
     specular: float = 0.5
     metallic: float = 0.0
+    material: PbrMaterial | None = None
+    emission: tuple[float, float, float, float] | None = None
     extra: dict = field(default_factory=dict)
 
 
@@ -117,11 +137,46 @@ def _srgb(linear: np.ndarray) -> np.ndarray:
     return np.rint(s * 255.0).astype(np.uint8)
 
 
+def _procedural(nodes, links, bsdf, m: PbrMaterial) -> None:
+    """The texture of ``m`` on object coordinates into the base colour of ``bsdf``."""
+    if m.texture not in PBR_TEXTURES:
+        raise ValueError(f"material texture {m.texture!r} is not one of {PBR_TEXTURES}")
+    coords = nodes.new("ShaderNodeTexCoord")
+    tex = nodes.new({"noise": "ShaderNodeTexNoise", "voronoi": "ShaderNodeTexVoronoi", "brick": "ShaderNodeTexBrick",
+                     "wave": "ShaderNodeTexWave"}[m.texture])
+    links.new(coords.outputs["Object"], tex.inputs["Vector"])
+    tex.inputs["Scale"].default_value = float(m.scale)
+    if m.texture == "brick":
+        tex.inputs["Color1"].default_value = (*m.colour_a, 1.0)
+        tex.inputs["Color2"].default_value = (*m.colour_b, 1.0)
+        tex.inputs["Mortar"].default_value = (*(0.5 * np.asarray(m.colour_a)), 1.0)
+        links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+        return
+    mix = nodes.new("ShaderNodeMix")
+    mix.data_type = "RGBA"
+    links.new(tex.outputs["Distance" if m.texture == "voronoi" else "Fac"], mix.inputs["Factor"])
+    mix.inputs[6].default_value = (*m.colour_a, 1.0)  # A and B of the RGBA mix
+    mix.inputs[7].default_value = (*m.colour_b, 1.0)
+    links.new(mix.outputs[2], bsdf.inputs["Base Color"])
+
+
 def _material(bpy, name: str, obj: PosedObject, image=None):
     mat = bpy.data.materials.new(name)
     mat.use_nodes = True
     nodes, links = mat.node_tree.nodes, mat.node_tree.links
     bsdf = nodes.get("Principled BSDF")
+    if obj.emission is not None:
+        bsdf.inputs["Base Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+        bsdf.inputs["Emission Color"].default_value = (*obj.emission[:3], 1.0)
+        bsdf.inputs["Emission Strength"].default_value = float(obj.emission[3])
+        return mat
+    if obj.material is not None:
+        m = obj.material
+        bsdf.inputs["Roughness"].default_value = float(m.roughness)
+        bsdf.inputs["Metallic"].default_value = float(m.metallic)
+        bsdf.inputs["Specular IOR Level"].default_value = float(m.specular)
+        _procedural(nodes, links, bsdf, m)
+        return mat
     bsdf.inputs["Roughness"].default_value = float(obj.roughness)
     bsdf.inputs["Metallic"].default_value = float(obj.metallic)
     bsdf.inputs["Specular IOR Level"].default_value = float(obj.specular)
@@ -151,11 +206,10 @@ def _image(bpy, name: str, texture: np.ndarray):
 
 def _add_object(bpy, scene, k: int, obj: PosedObject) -> None:
     m = obj.mesh
-    verts = (m.vertices @ np.asarray(obj.R, float).T + np.asarray(obj.t, float)) * _MM
     me = bpy.data.meshes.new(f"mesh{k}")
-    me.from_pydata(verts.tolist(), [], m.faces.tolist())
+    me.from_pydata((m.vertices * _MM).tolist(), [], m.faces.tolist())  # the model frame: procedural textures stay
     image = None
-    if m.uv is not None:
+    if m.uv is not None and obj.material is None and obj.emission is None:
         layer = me.uv_layers.new(name="UV")
         layer.data.foreach_set("uv", m.uv[m.faces.ravel()].astype(np.float32).ravel())
         image = _image(bpy, f"tex{k}", m.texture)
@@ -165,6 +219,9 @@ def _add_object(bpy, scene, k: int, obj: PosedObject) -> None:
         col.data.foreach_set("color", np.concatenate([lin, np.ones((len(lin), 1), np.float32)], 1).ravel())
     me.update()
     ob = bpy.data.objects.new(f"obj{k}", me)
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = np.asarray(obj.R, float), np.asarray(obj.t, float) * _MM
+    ob.matrix_world = pose.T.tolist()  # mathutils.Matrix from a list of rows, read column-major: transpose
     ob.pass_index = int(obj.pass_index)
     me.materials.append(_material(bpy, f"mat{k}", obj, image))
     scene.collection.objects.link(ob)

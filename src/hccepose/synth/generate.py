@@ -46,7 +46,9 @@ from hccepose.core.io import atomic_write_json, check_plain_name, is_owned, mark
 from hccepose.mesh import Mesh
 from hccepose.render import render_rgb
 from hccepose.synth.annotate import ImageAnnotation, annotate_image, projected_window
+from hccepose.synth.cycles import CYCLES_DEVICES, CyclesSettings, require_bpy
 from hccepose.synth.objects import BUILTIN_OBJECTS, builtin_object
+from hccepose.synth.pbr_scene import PbrParams, pbr_view, render_pbr, sample_pbr_camera, sample_pbr_scene
 from hccepose.synth.scene import (
     PLACEMENTS,
     CameraPose,
@@ -67,6 +69,9 @@ log = logging.getLogger(__name__)
 TEST_TARGET_MIN_VISIB = 0.1
 
 
+#: how synth renders the rgb images (``SynthConfig.renderer``): our rasteriser, or Cycles' path tracer (the extra
+#: pbr) on scenes after BOP's PBR recipe (synth.pbr_scene)
+RENDERERS = ("raster", "cycles")
 #: the rgb file formats synth writes (``SynthConfig.rgb_format``)
 RGB_FORMATS = ("jpg", "png")
 #: the command name in the marker of the folders synth makes (core.io.OWNED_MARKER)
@@ -129,6 +134,12 @@ class SynthConfig:
     shard: str | None = setting(None, help="K/N: write only the K-th of N disjoint scene ranges, into the dataset "
                                            "folder OUT/shard-K-of-N (join the shards with synth-merge)")
     progress: bool = setting(True, help="a progress bar")
+    renderer: str = setting("raster", help="raster: our exact rasteriser on random layouts; cycles: Blender's path "
+                                           "tracer (the pbr extra: pip install -e \".[pbr]\") on objects dropped by "
+                                           "physics into a box, as BOP's PBR images (masks and depth stay exact)",
+                            choices=RENDERERS)
+    device: str = setting("cpu", help="cycles: where it renders (cpu, cuda or optix)", choices=CYCLES_DEVICES)
+    samples: int = setting(2, help="cycles: path-tracing samples per pixel (denoised by OpenImageDenoise)", min=1)
     video: bool = setting(False, help="each scene's images are the frames of a camera moving smoothly around it "
                                       "(synth.video; scene_gt for every frame)")
     video_speed: float = setting(2.0, help="video: the camera's turn about the scene (degrees per frame)")
@@ -159,6 +170,9 @@ class SynthConfig:
         if self.obj_ids is not None and len(self.obj_ids) == 0:
             raise ConfigError("must list at least one id", field="obj_ids")
         parse_shard(self.shard, self.scenes)  # "K/N" with 1 <= K <= N <= scenes (ConfigError naming shard)
+        if self.renderer == "cycles" and self.video:
+            raise ConfigError("the cycles renderer writes still scenes: drop video or use the raster renderer",
+                              field="renderer")
 
     @property
     def rgb_ext(self) -> str:
@@ -320,6 +334,8 @@ def _generate_scene(ctx: _Context, scene_id: int, on_image=None) -> _SceneResult
     """Write the folder of one scene (re-drawing the layout when its cameras keep seeing nothing);
     ``on_image()`` is called after each image written (progress)."""
     cfg = ctx.cfg
+    if cfg.renderer == "cycles":
+        return _generate_pbr_scene(ctx, scene_id, on_image)
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, scene_id]))
     scene_dir = ctx.split_dir / f"{scene_id:06d}"
     diameters = {i: ctx.infos[i].diameter for i in ctx.obj_ids}
@@ -371,6 +387,60 @@ def _generate_scene(ctx: _Context, scene_id: int, on_image=None) -> _SceneResult
         f"scene {scene_id}: no camera saw a target object with visib_fract >= {cfg.min_visib} "
         f"({cfg.max_camera_tries} cameras for each of {cfg.max_layout_tries} layouts); lower min_visib, "
         f"use fewer distractors, or check the models' size (mm)")
+
+
+def _generate_pbr_scene(ctx: _Context, scene_id: int, on_image=None) -> _SceneResult:
+    """:func:`_generate_scene` with Cycles: objects dropped by physics into a box (synth.pbr_scene), the rgb
+    path traced, masks, visibility and depth from the exact rasteriser for the poses after physics."""
+    cfg, K = ctx.cfg, ctx.K
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, scene_id]))
+    scene_dir = ctx.split_dir / f"{scene_id:06d}"
+    diameters = {i: ctx.infos[i].diameter for i in ctx.obj_ids}
+    params, camera_tries = PbrParams(), 0
+    for layout_try in range(1, cfg.max_layout_tries + 1):
+        if scene_dir.exists():
+            shutil.rmtree(scene_dir)
+        scene = sample_pbr_scene(rng, ctx.meshes, diameters, ctx.obj_ids, ctx.layout, params, ctx.textures)
+        if not scene.targets:
+            continue
+        cameras, gts, gt_infos = {}, {}, {}
+        targets_out: list[TestTarget] = []
+        for im_id in range(cfg.images_per_scene):
+            for _ in range(cfg.max_camera_tries):
+                camera_tries += 1
+                cam = sample_pbr_camera(rng, scene, K[1, 1], cfg.height, ctx.layout, params)
+                view = None if cam is None else pbr_view(scene, cam, K, cfg.width, cfg.height, cfg.visib_delta,
+                                                         cfg.min_visib, 4 * cfg.width * cfg.height)
+                if view is not None:
+                    break
+            else:
+                break  # this scene is hopeless: drop another
+            targets, _, ann = view
+            settings = CyclesSettings(samples=cfg.samples, device=cfg.device, seed=int(rng.integers(2**31)))
+            rgb = render_pbr(scene, cam, K, cfg.width, cfg.height, settings).rgb
+            gt_infos[im_id] = _write_image(ctx, scene_dir, im_id, rgb, ann, scene_id)
+            cameras[im_id] = CameraInfo(K, cfg.depth_scale, cam.R_w2c, cam.t_w2c)
+            gts[im_id] = [GTInstance(p.obj_id, R, t) for p, (_, R, t) in zip(scene.targets, targets)]
+            counts = Counter(p.obj_id for p, g in zip(scene.targets, gt_infos[im_id])
+                             if g.visib_fract >= TEST_TARGET_MIN_VISIB)
+            targets_out += [TestTarget(scene_id, im_id, o, n) for o, n in sorted(counts.items())]
+            if on_image is not None:
+                on_image()
+        else:
+            save_scene_camera(scene_dir / "scene_camera.json", cameras)
+            save_scene_gt(scene_dir / "scene_gt.json", gts)
+            save_scene_gt_info(scene_dir / "scene_gt_info.json", gt_infos)
+            all_infos = [g for v in gt_infos.values() for g in v]
+            return _SceneResult(scene_id, len(cameras), len(all_infos),
+                                sum(g.visib_fract >= cfg.min_visib for g in all_infos), targets_out,
+                                camera_tries, layout_try)
+        log.info("scene %d: drop %d gave no valid camera in %d tries; dropping again", scene_id, layout_try,
+                 cfg.max_camera_tries)
+    if scene_dir.exists():
+        shutil.rmtree(scene_dir)
+    raise SynthError(f"scene {scene_id}: no camera saw a target object with visib_fract >= {cfg.min_visib} "
+                     f"({cfg.max_camera_tries} cameras for each of {cfg.max_layout_tries} drops); lower min_visib "
+                     f"or use fewer distractors")
 
 
 _WORKER_CTX: _Context | None = None
@@ -494,6 +564,11 @@ def generate_split(cfg: SynthConfig) -> SynthSummary:
         summary = generate_split(shard_cfg)
         write_shard_record(Path(shard_cfg.out), cfg, spec, (lo, hi))
         return summary
+    if cfg.renderer == "cycles":
+        try:
+            require_bpy()  # before anything is written
+        except RunError as e:
+            raise ConfigError(str(e), field="renderer") from e
     meshes, infos, obj_ids = load_objects(cfg)
     textures = TextureSource(cfg.textures_dir)
     K = camera_matrix(cfg)
