@@ -78,3 +78,26 @@ def test_median_detector_time_is_per_image():
             Detection(1, 1, 1, 0.9, (0, 0, 5, 5), time=0.030), Detection(2, 0, 1, 0.9, (0, 0, 5, 5), time=0.040)]
     assert median_image_ms(dets) == 30.0
     assert median_image_ms([]) is None
+
+
+def test_demo_renderer_reaches_every_synth_split_and_the_dataset_key(tmp_path, monkeypatch):
+    import hccepose.synth as synth
+    from hccepose.demo import build_dataset
+
+    seen = []
+
+    class _Summary:
+        def as_dict(self):
+            return {}
+
+    monkeypatch.setattr(synth, "generate_split", lambda cfg: seen.append(cfg) or _Summary())
+    cfg = DemoConfig(out=str(tmp_path), renderer="cycles", device="cuda")
+    build_dataset(cfg, "cup", tmp_path / "dataset")
+    assert [(c.split, c.renderer, c.device) for c in seen] == [("train_pbr", "cycles", "cuda"), ("val", "cycles", "cuda"),
+                                                              ("test", "cycles", "cuda")]
+    key = json.loads((tmp_path / "dataset" / "demo_dataset.json").read_text())
+    assert key["renderer"] == "cycles"
+    seen.clear()
+    build_dataset(DemoConfig(out=str(tmp_path)), "cup", tmp_path / "dataset2")
+    assert {c.renderer for c in seen} == {"raster"} and "renderer" not in json.loads(
+        (tmp_path / "dataset2" / "demo_dataset.json").read_text())

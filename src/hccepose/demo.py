@@ -33,7 +33,7 @@ from hccepose.core.devices import check_device
 from hccepose.core.io import atomic_write_json, ensure_owned_or_new, mark_owned, remove_owned
 from hccepose.core.threads import parse_threads
 from hccepose.model.checkpoint_files import LAST_CHECKPOINT
-from hccepose.synth.generate import MAX_IMAGE_SIDE
+from hccepose.synth.generate import MAX_IMAGE_SIDE, RENDERERS
 from hccepose.synth.objects import BUILTIN_OBJECTS, DEFAULT_OBJECT
 from hccepose.synth.scene import PLACEMENTS
 
@@ -68,6 +68,9 @@ class DemoConfig:
     test_distractors: int = setting(5, help="other objects in each test (and validation) scene", min=0)
     placement: str = setting("resting", help="objects at rest on the table, as physics drops them, or mixed "
                                              "(synth's placement)", choices=PLACEMENTS)
+    renderer: str = setting("raster", help="synth's renderer of every split: raster, or cycles (the pbr extra: "
+                                           "objects dropped by physics, path traced on the device)",
+                            choices=RENDERERS)
     # training: config.RECIPES["cpu"] (the lite network, 4 levels, batch 32, a warmed-up cosine from lr 6e-3, the
     # code loss on the GT mask, the colour chain on half the crops) for ``iterations`` steps
     batch_size: int = setting(32, help="pose training batch size", min=1)
@@ -126,12 +129,16 @@ def build_dataset(cfg: DemoConfig, obj: str, dataset: Path) -> dict:
            "test_images_per_scene": cfg.test_images_per_scene, "width": cfg.width, "height": cfg.height,
            "seed": cfg.seed, "placement": cfg.placement, "train_distractors": cfg.train_distractors,
            "test_distractors": cfg.test_distractors}
+    if cfg.renderer != "raster":
+        key["renderer"] = cfg.renderer  # the raster datasets cached before keep their key
     marker = dataset / "demo_dataset.json"
     if _cached(marker, key):
         return {"cached": True}
     remove_owned(dataset, "demo")  # only a dataset hccepose made (it carries the marker)
     common = {"out": dataset, "objects": (obj,), "width": cfg.width, "height": cfg.height,
-              "workers": max(1, cfg.workers), "progress": cfg.progress, "placement": cfg.placement}
+              "workers": max(1, cfg.workers), "progress": cfg.progress, "placement": cfg.placement,
+              "renderer": cfg.renderer,
+              **({"device": "cpu" if cfg.device == "cpu" else "cuda"} if cfg.renderer == "cycles" else {})}
     train = generate_split(SynthConfig(split="train_pbr", scenes=cfg.train_scenes,
                                        images_per_scene=cfg.images_per_scene, seed=cfg.seed,
                                        distractors=cfg.train_distractors, **common))
