@@ -149,3 +149,59 @@ def test_scores_by_visibility_on_a_hand_made_case():
     assert "AR_VSD" not in no_vsd["[0.5, 0.75)"]["bop19"]
     assert no_vsd["[0.5, 0.75)"]["bop19"]["AR"] == pytest.approx((0.9 + 0.8) / 2)
     assert no_vsd["[0, 0.25)"]["instances"] == 0 and np.isnan(no_vsd["[0, 0.25)"]["bop19"]["AR"])
+
+
+# ---- a sphere-like object: every rotation about its centre (SO(3))
+
+
+def _ball(centre=(5.0, -3.0, 2.0), radius=40.0):
+    import trimesh
+
+    from hccepose.core.geometry import FullRotation
+
+    pts = np.asarray(trimesh.creation.icosphere(3, radius=radius).vertices) + np.asarray(centre)
+    return pts, FullRotation(centre=np.asarray(centre, dtype=np.float64)), np.asarray(centre, dtype=np.float64)
+
+
+K_BALL = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
+
+
+def test_full_rotation_errors_vanish_for_any_rotation_about_the_centre():
+    pts, group, c = _ball()
+    R_g, t_g = rotation_about_axis((1, 2, 3), 0.4), np.array([10.0, -20.0, 600.0])
+    R_e = rotation_about_axis((-2, 1, 0.5), 2.1) @ R_g
+    t_e = R_g @ c + t_g - R_e @ c  # the same centre in the camera
+    mssd, mspd = pose_errors.mssd_mspd(R_e, t_e, R_g, t_g, K_BALL, pts, group)
+    assert mssd == pytest.approx(0.0, abs=1e-9) and mspd == pytest.approx(0.0, abs=1e-6)
+    info = ModelInfo(diameter=80.0, min_xyz=np.full(3, -40.0), size_xyz=np.full(3, 80.0), symmetries_continuous=[
+        ContinuousSymmetry(axis=np.array([0.0, 0.0, 1.0]), offset=c), ContinuousSymmetry(
+            axis=np.array([1.0, 0.0, 0.0]), offset=c)])
+    circles = pose_errors.mssd(R_e, t_e, R_g, t_g, pts, symmetry_transforms(info, 0.05))
+    assert circles > 10.0  # BOP's samples of the two circles miss this rotation
+
+
+def test_full_rotation_mssd_is_the_distance_of_the_posed_centres():
+    pts, group, c = _ball()
+    R_g, t_g = rotation_about_axis((0, 1, 0), 0.3), np.array([0.0, 0.0, 500.0])
+    R_e, d = rotation_about_axis((1, 1, 0), 1.3), np.array([3.0, -4.0, 12.0])
+    t_e = R_g @ c + t_g - R_e @ c + d
+    mssd, _ = pose_errors.mssd_mspd(R_e, t_e, R_g, t_g, None, pts, group)
+    assert mssd == pytest.approx(13.0, abs=1e-9)
+
+
+def test_full_rotation_mspd_lies_between_its_analytic_bounds():
+    """A sphere (radius r = 40) on the optical axis at z = 500 mm, moved d = 6 mm sideways. Every GT point under
+    any symmetry lies on the GT sphere, whose image is the disc about the principal point of radius
+    f r / sqrt(z^2 - r^2): no matching beats the farthest estimated vertex's distance to that disc (about f d / z
+    = 7.2 px); Q = I gives f d / z_near at the nearest vertex. The minimum lies in between."""
+    pts, group, c = _ball(centre=(0.0, 0.0, 0.0))
+    R, t_g = np.eye(3), np.array([0.0, 0.0, 500.0])
+    t_e = t_g + np.array([6.0, 0.0, 0.0])
+    _, mspd = pose_errors.mssd_mspd(R, t_e, R, t_g, K_BALL, pts, group)
+    uv_e = pose_errors._project_cam(K_BALL, pts + t_e)
+    disc = 600.0 * 40.0 / np.sqrt(500.0**2 - 40.0**2)
+    lower = float(np.maximum(np.linalg.norm(uv_e - [320.0, 240.0], axis=1) - disc, 0.0).max())
+    at_identity = 600.0 * 6.0 / (pts[:, 2] + 500.0).min()
+    assert 6.5 < lower <= mspd <= at_identity + 1e-9
+    assert at_identity == pytest.approx(pose_errors.mssd_mspd(R, t_e, R, t_g, K_BALL, pts, [(np.eye(3),
+                                                                                             np.zeros(3))])[1])

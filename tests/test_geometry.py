@@ -269,3 +269,26 @@ def test_mask_box_is_bops_inclusive_box():
     assert mask_box(mask, x0=10, y0=-2) == (13, 0, 6, 4)
     assert mask_box(mask.astype(np.uint8) * 255) == (3, 2, 6, 4)
     assert all(type(v) is int for v in mask_box(mask))
+
+
+def test_full_rotation_from_two_continuous_axes_and_its_label_pose():
+    from hccepose.core.geometry import FullRotation, full_rotation
+
+    c = np.array([4.0, -2.0, 7.0])
+    z = ContinuousSymmetry(axis=np.array([0.0, 0.0, 1.0]), offset=c)
+    x = ContinuousSymmetry(axis=np.array([2.0, 0.0, 0.0]), offset=c + np.array([5.0, 0.0, 0.0]))
+    info = ModelInfo(diameter=50.0, min_xyz=np.zeros(3), size_xyz=np.ones(3), symmetries_continuous=[z, x])
+    group = full_rotation(info)
+    assert isinstance(group, FullRotation) and np.allclose(group.centre, c)
+    assert full_rotation(ModelInfo(diameter=50.0, min_xyz=np.zeros(3), size_xyz=np.ones(3),
+                                   symmetries_continuous=[z])) is None
+    parallel = ContinuousSymmetry(axis=np.array([0.0, 0.0, -1.0]), offset=c)
+    assert full_rotation(ModelInfo(diameter=50.0, min_xyz=np.zeros(3), size_xyz=np.ones(3),
+                                   symmetries_continuous=[z, parallel])) is None
+    apart = ContinuousSymmetry(axis=np.array([1.0, 0.0, 0.0]), offset=c + np.array([0.0, 3.0, 0.0]))
+    with pytest.raises(ValueError, match="symmetries_continuous\\[0\\] and \\[1\\].* 3 mm apart"):
+        full_rotation(ModelInfo(diameter=50.0, min_xyz=np.zeros(3), size_xyz=np.ones(3),
+                                symmetries_continuous=[z, apart]))
+    R, t = rotation_about_axis((1.0, -2.0, 0.5), 1.1), np.array([10.0, 20.0, 500.0])
+    R_l, t_l = canonical_label_pose(R, t, info)
+    assert np.allclose(R_l, np.eye(3)) and np.allclose(R_l @ c + t_l, R @ c + t)  # the centre stays put

@@ -224,3 +224,38 @@ def test_colours_that_rule_out_the_shapes_symmetry_are_named():
     assert len(plain.discrete) == 3 and plain.colour_ruled_out == 0  # the three half turns of a box
     assert coloured.discrete == [] and coloured.continuous == []
     assert coloured.colour_ruled_out >= 3 and "the colours rule out" in coloured.describe()
+
+
+def test_a_sphere_is_written_as_the_full_rotation_group_and_read_back(tmp_path):
+    """An off-centre sphere: described as SO(3) about its centre, written as continuous about z and x through it
+    with ``symmetry_group`` beside, read back by hccepose as every rotation about that centre; the estimate
+    callback says how long the search may take once the first candidates were slow."""
+    from hccepose.bop import load_models_info
+    from hccepose.cli import main
+    from hccepose.core.geometry import full_rotation
+    from hccepose.mesh import save_mesh
+
+    tm = trimesh.creation.icosphere(3, radius=40).apply_translation((12.0, -5.0, 3.0))
+    found = detect_symmetries(_mesh(tm, "ball"))
+    assert found.full_rotation and "SO(3)" in found.describe() and "[12.0, -5.0, 3.0]" in found.describe()
+    save_mesh(_mesh(tm, "ball"), tmp_path / "ball.ply")
+    out = tmp_path / "models"
+    assert main(["models", "--meshes", str(tmp_path / "ball.ply"), "--out", str(out), "--detect-symmetries"]) == 0
+    raw = json.loads((out / "models_info.json").read_text())["1"]
+    assert raw["symmetry_group"] == "SO(3)" and [s["axis"] for s in raw["symmetries_continuous"]] == [[0, 0, 1],
+                                                                                                     [1, 0, 0]]
+    group = full_rotation(load_models_info(out / "models_info.json")[1])
+    assert group is not None and np.allclose(group.centre, 0.0, atol=0.05)  # models centres the mesh
+
+
+def test_the_time_estimate_comes_after_the_first_slow_candidates(monkeypatch):
+    import hccepose.symmetry as symmetry
+
+    monkeypatch.setattr(symmetry, "ESTIMATE_SECONDS", 0.0)
+    lines: list[str] = []
+    detect_symmetries(_box(), samples=500, reference_samples=2000, on_progress=lines.append)
+    assert len(lines) == 1 and "3 candidate rotations measured" in lines[0] and "at most about 3" in lines[0]
+    monkeypatch.setattr(symmetry, "ESTIMATE_SECONDS", 1e9)
+    lines.clear()
+    detect_symmetries(_box(), samples=500, reference_samples=2000, on_progress=lines.append)
+    assert lines == []  # a quick search says nothing

@@ -19,6 +19,8 @@ does not depend on how the surface is triangulated.
 from __future__ import annotations
 
 import logging
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,6 +41,9 @@ _CONTINUOUS_TURNS = tuple((k * 0.6180339887498949) % 1.0 for k in range(1, 6))
 #: order <= 24 about one axis differ by 15 degrees or more)
 _SAME_ROTATION = 0.1
 _MAX_GROUP = 120
+#: the time estimate comes after this many measured candidates, when they took longer than ESTIMATE_SECONDS
+ESTIMATE_AFTER = 3
+ESTIMATE_SECONDS = 2.0
 
 
 @dataclass
@@ -56,10 +61,14 @@ class Symmetries:
     centre: np.ndarray = field(default_factory=lambda: np.zeros(3))
     coloured: bool = False
     colour_ruled_out: int = 0  # rotations that fit the shape but not the colours (0 when colours are ignored)
+    full_rotation: bool = False  # sphere-like: every rotation about the centre (continuous about z and x)
 
     def describe(self) -> str:
         """One line: e.g. ``continuous about [0, 0, 1] + 1 discrete (residual <= 0.02 mm)``."""
         parts = [f"continuous about {np.round(s.axis, 3).tolist()}" for s in self.continuous]
+        if self.full_rotation:
+            parts = [f"every rotation about {np.round(self.centre, 3).tolist()} (sphere-like, SO(3); written as "
+                     f"continuous about the z and x axes through it)"]
         if self.discrete:
             parts.append(f"{len(self.discrete)} discrete")
         if not parts:
@@ -172,7 +181,10 @@ class _Test:
 
 class _Detector:
     def __init__(self, mesh: Mesh, tolerance: float, colour_delta: float, colour_fraction: float,
-                 n_query: int, n_reference: int, seed: int, max_order: int):
+                 n_query: int, n_reference: int, seed: int, max_order: int,
+                 on_progress: Callable[[str], None] | None = None):
+        self.t0 = time.perf_counter()
+        self.on_progress, self.bound = on_progress, 0
         self.s = _Surface(mesh, n_query, n_reference, seed)
         self.diameter = diameter(mesh.vertices)
         self.tol = tolerance * self.diameter
@@ -200,7 +212,17 @@ class _Detector:
                 return result
         result = self._measure(R)
         self.tested.append((R, result))
+        if len(self.tested) == ESTIMATE_AFTER and self.on_progress is not None:
+            spent = time.perf_counter() - self.t0
+            if spent > ESTIMATE_SECONDS:
+                left = spent / ESTIMATE_AFTER * max(0, self.bound - ESTIMATE_AFTER)
+                self.on_progress(f"{ESTIMATE_AFTER} candidate rotations measured in {spent:.1f} s; this shape's "
+                                 f"search measures at most about {self.bound}: up to ~{left:.0f} s more")
         return result
+
+    def expect(self, bound: int) -> None:
+        """The search's bound on the number of candidates it measures (for the time estimate)."""
+        self.bound = bound
 
     def _measure(self, R: np.ndarray) -> _Test:
         d, face, bary = self.s.distances(self.turn(self.s.query, R), self.tol)
@@ -323,13 +345,16 @@ def _fibonacci_hemisphere(n: int) -> np.ndarray:
 
 def detect_symmetries(mesh: Mesh, tolerance: float = 0.01, *, colour: bool = True, colour_delta: float = 0.2,
                       colour_fraction: float = 0.02, samples: int = 4000, reference_samples: int = 40000,
-                      max_order: int = 24, seed: int = 0) -> Symmetries:
+                      max_order: int = 24, seed: int = 0,
+                      on_progress: Callable[[str], None] | None = None) -> Symmetries:
     """The rotation symmetries of ``mesh`` (see the module docstring). ``tolerance``: the largest allowed
     surface distance as a fraction of the diameter; ``colour``: also require the colours to match where the
     mesh has vertex colours or a texture (``colour_delta``: a channel difference in [0, 1] that counts as a
     change; ``colour_fraction``: the share of samples allowed to change); ``samples``: surface samples whose
     distance is measured; ``max_order``: the highest n-fold turn tried (a finer turn that passes makes the
-    symmetry continuous). Deterministic for a given ``seed``."""
+    symmetry continuous). Deterministic for a given ``seed``. ``on_progress``: called once with a time estimate
+    (the measured time of the first candidates times the search's bound on their count) when the first
+    :data:`ESTIMATE_AFTER` candidates took over :data:`ESTIMATE_SECONDS`."""
     if not (np.isfinite(tolerance) and 0 < tolerance < 1):
         raise ValueError(f"symmetry tolerance must be a fraction of the diameter in (0, 1), got {tolerance}")
     if samples < 100 or reference_samples < 1000:
@@ -338,13 +363,15 @@ def detect_symmetries(mesh: Mesh, tolerance: float = 0.01, *, colour: bool = Tru
         raise ValueError(f"max_order must be >= 2, got {max_order}")
     if not colour:
         mesh = Mesh(mesh.vertices, mesh.faces, name=mesh.name)
-    det = _Detector(mesh, tolerance, colour_delta, colour_fraction, samples, reference_samples, seed, max_order)
+    det = _Detector(mesh, tolerance, colour_delta, colour_fraction, samples, reference_samples, seed, max_order,
+                    on_progress)
     lam, E = det.moments, det.axes
     gap = DEGENERATE_GAP * max(float(lam[-1]), 1e-12)
     equal = [abs(lam[i] - lam[j]) < gap for i, j in ((0, 1), (1, 2), (0, 2))]
     out = Symmetries(tolerance_mm=det.tol, centre=det.centre, coloured=det.s.coloured)
     generators: list[np.ndarray] = []
     orders = range(2, max_order + 1)
+    det.expect(_candidate_bound(sum(equal), max_order))
     if sum(equal) == 0:  # three distinct moments: only half turns about the eigenvectors
         generators = [rotation_about_axis(E[:, i], np.pi) for i in range(3)
                       if det.test(rotation_about_axis(E[:, i], np.pi)).ok]
@@ -380,22 +407,35 @@ def detect_symmetries(mesh: Mesh, tolerance: float = 0.01, *, colour: bool = Tru
         out.discrete.append(_rigid(R, det.centre))
         out.discrete_residuals.append(t.residual)
     out.colour_ruled_out = det.colour_ruled_out
+    out.full_rotation = len(out.continuous) >= 2
     return out
+
+
+def _candidate_bound(n_equal: int, max_order: int) -> int:
+    """About how many candidate rotations a search measures at most, by the number of equal moment pairs: the
+    three half turns; the continuous test, the n-fold turns, three in-plane half turns and the group's
+    products; for the isotropic case the orders 5, 4, 3, 2 with a few axes each, and their group."""
+    if n_equal == 0:
+        return 3
+    if n_equal == 1:
+        return 2 * len(_CONTINUOUS_TURNS) + (max_order - 1) + 3 + 2 * max_order
+    return 4 * 6 + len(_CONTINUOUS_TURNS) + 24
 
 
 def _continuous_case(det: _Detector, axis: np.ndarray, cont: _Test, out: Symmetries) -> list[np.ndarray]:
     """Record the continuous symmetry about ``axis`` in ``out``; the generators left: a half turn about a
     perpendicular axis if it passes (then every perpendicular axis does). A mesh continuous about a
-    perpendicular axis too is sphere-like: both axes are recorded (BOP's format samples each circle, not
-    every rotation): it is written as continuous about the model z and x axes, with a warning."""
+    perpendicular axis too is sphere-like (every rotation about the centre, SO(3)): it is written as continuous
+    about the model z and x axes through the centre, which hccepose reads back as the full group
+    (:func:`hccepose.core.geometry.full_rotation`) and BOP's tools as those two circles."""
     axis = _canonical_axis(axis)
     out.continuous.append(ContinuousSymmetry(axis=axis, offset=det.centre - (det.centre @ axis) * axis))
     out.continuous_residuals.append(cont.residual)
     other = _perpendicular(axis)
     second = det.continuous(other)
     if second is not None:
-        log.warning("mesh %r is symmetric under every rotation (sphere-like); written as continuous about the "
-                    "model z and x axes through its centre", det.s.mesh.name)
+        log.warning("mesh %r is symmetric under every rotation (sphere-like, SO(3)); written as continuous about "
+                    "the model z and x axes through its centre, evaluated with every rotation", det.s.mesh.name)
         out.continuous = [ContinuousSymmetry(axis=e, offset=det.centre - (det.centre @ e) * e) for e in np.eye(3)[::-2]]
         out.continuous_residuals.append(second.residual)
         return []
@@ -435,7 +475,10 @@ def _isotropic_generators(det: _Detector, orders: tuple[int, ...]) -> list[np.nd
 
 def symmetries_dict(result: Symmetries) -> dict:
     """The models_info.json keys of a detection: ``symmetries_discrete`` / ``symmetries_continuous`` where
-    there are some, and the measured residuals (mm) beside them."""
+    there are some, and the measured residuals (mm) beside them. A sphere-like mesh: continuous about the z and
+    x axes through its centre (BOP's tools read these two circles; hccepose reads two non-parallel continuous
+    axes as every rotation about their meeting point, :func:`hccepose.core.geometry.full_rotation`) and
+    ``"symmetry_group": "SO(3)"`` beside them, for a reader (no tool needs it)."""
     entry: dict = {}
     if result.discrete:
         entry["symmetries_discrete"] = [[float(v) for v in T.ravel()] for T in result.discrete]
@@ -444,8 +487,10 @@ def symmetries_dict(result: Symmetries) -> dict:
         entry["symmetries_continuous"] = [{"axis": [float(v) for v in s.axis], "offset": [float(v) for v in s.offset]}
                                           for s in result.continuous]
         entry["symmetries_continuous_residuals"] = [round(float(r), 6) for r in result.continuous_residuals]
+    if result.full_rotation:
+        entry["symmetry_group"] = "SO(3)"
     entry["symmetry_tolerance_mm"] = round(float(result.tolerance_mm), 6)
     return entry
 
 
-__all__ = ["DEGENERATE_GAP", "Symmetries", "detect_symmetries", "symmetries_dict"]
+__all__ = ["DEGENERATE_GAP", "ESTIMATE_AFTER", "ESTIMATE_SECONDS", "Symmetries", "detect_symmetries", "symmetries_dict"]

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from hccepose.bop import ModelInfo, load_models_info
 from hccepose.bop.models_dir import MODEL_FILE_RE, save_models_dir
+from hccepose.core.geometry import full_rotation
 from hccepose.core.io import atomic_write_text
 from hccepose.mesh import (
     MESH_EXTENSIONS,
@@ -140,7 +141,8 @@ def run(args: argparse.Namespace) -> int:
     if detected:
         add_residuals(info_path, detected)
     for obj_id, info in infos.items():
-        sym = ("continuous" if info.symmetries_continuous else "discrete" if info.symmetries_discrete else "none")
+        sym = ("every rotation (SO(3))" if full_rotation(info) is not None else "continuous"
+               if info.symmetries_continuous else "discrete" if info.symmetries_discrete else "none")
         print(f"obj {obj_id:6d}  {meshes[obj_id].name:20s} diameter {info.diameter:8.2f} mm  "
               f"size {' x '.join(f'{s:.1f}' for s in info.size_xyz)} mm  faces {len(meshes[obj_id].faces)}  "
               f"symmetries {sym}" + (f"  WARNING {len(problems[obj_id])} problem(s)" if problems[obj_id] else ""))
@@ -163,7 +165,9 @@ def detect_all(meshes: dict[int, Mesh], infos: dict[int, ModelInfo], tolerance: 
         print(f"[{k + 1}/{len(meshes)}] detecting the symmetries of object {obj_id} ({mesh.name}, "
               f"{len(mesh.faces)} faces{', colours ignored' if not colour else ''}) ...", flush=True)
         t0 = time.perf_counter()
-        found[obj_id] = detect_symmetries(mesh, tolerance, colour=colour)
+        found[obj_id] = detect_symmetries(mesh, tolerance, colour=colour,
+                                          on_progress=lambda text, n=k: print(f"[{n + 1}/{len(meshes)}] {text}",
+                                                                              flush=True))
         print(f"[{k + 1}/{len(meshes)}] object {obj_id}: {time.perf_counter() - t0:.1f} s", flush=True)
         old = infos[obj_id]
         if old.is_symmetric:

@@ -192,13 +192,61 @@ def _continuous_parts(info) -> list[tuple[np.ndarray, np.ndarray]]:
     return out
 
 
+#: largest distance (mm) between two continuous symmetry axes that still count as meeting in one point
+AXES_MEET_MM = 1e-3
+
+
+@dataclass(frozen=True)
+class FullRotation:
+    """The symmetry group of a sphere-like object: every rotation about ``centre`` (mm, model frame), SO(3).
+
+    BOP's models_info has no entry for it: it is written as continuous symmetries about two (or more)
+    non-parallel axes through the centre, which together generate every rotation about it, and read back from
+    them (:func:`full_rotation`)."""
+
+    centre: np.ndarray
+
+    def transform(self, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The symmetry (R, t mm) of the rotation ``R`` about the centre: x -> R (x - c) + c."""
+        return R, self.centre - R @ self.centre
+
+
+def full_rotation(info) -> FullRotation | None:
+    """The full rotation group when ``info``'s continuous symmetries have two or more non-parallel axes (they
+    must then meet in one point, within :data:`AXES_MEET_MM`; else ValueError naming them); None otherwise.
+    Discrete symmetries beside them add nothing (every rotation about the centre is already a symmetry)."""
+    parts = _continuous_parts(info)
+    if len(parts) < 2:
+        return None
+    axes = np.stack([a for a, _ in parts])
+    if np.linalg.matrix_rank(axes, tol=1e-6) < 2:
+        return None
+    for i in range(len(parts)):
+        for j in range(i + 1, len(parts)):
+            (a, o), (b, q) = parts[i], parts[j]
+            n = np.cross(a, b)
+            if np.linalg.norm(n) > 1e-6:
+                gap = abs(float((q - o) @ n)) / float(np.linalg.norm(n))
+                if gap > AXES_MEET_MM * max(1.0, float(np.linalg.norm(o))):
+                    raise ValueError(f"symmetries_continuous[{i}] and [{j}]: their axes pass {gap:.3g} mm apart; "
+                                     f"continuous symmetries about several axes must share one centre (every "
+                                     f"rotation about it)")
+    # the point closest to every axis line: sum_i (I - a_i a_i^T) (p - o_i) = 0
+    A = sum(np.eye(3) - np.outer(a, a) for a, _ in parts)
+    b = sum((np.eye(3) - np.outer(a, a)) @ o for a, o in parts)
+    centre = np.linalg.lstsq(A, b, rcond=None)[0]
+    return FullRotation(centre=centre)
+
+
 def symmetry_transforms(info, max_sym_disc_step: float = 0.01) -> list[tuple[np.ndarray, np.ndarray]]:
     """The symmetry transforms (R, t mm) as BOP samples them; identity first.
 
     Discrete: identity + info.symmetries_discrete. Each continuous symmetry adds n = ceil(pi / step) rotations
     R_i by i 2 pi / n (i = 0..n-1) about its axis with t_i = -R_i offset + offset; every continuous sample is
     combined with every discrete part: R = R_cont R_disc, t = R_cont t_disc + t_cont. (Older bop_toolkit
-    versions skip i = 0, dropping the identity; this follows the current one.)
+    versions skip i = 0, dropping the identity; this follows the current one.) A sphere-like object
+    (:func:`full_rotation`) gets the same samples of its circles, as BOP's tools read it; the pose errors use
+    the whole group instead (:func:`hccepose.evaluate.pose_errors.mssd_mspd` with a :class:`FullRotation`).
     """
     if not np.isfinite(max_sym_disc_step) or max_sym_disc_step <= 0:
         raise ValueError(f"max_sym_disc_step must be positive, got {max_sym_disc_step!r}")
@@ -219,13 +267,19 @@ def canonical_label_pose(R, t, info_or_transforms) -> tuple[np.ndarray, np.ndarr
     the identity in Frobenius norm (i.e. with the largest trace).
 
     ``info_or_transforms``: a ModelInfo (continuous symmetries solved exactly: for a discrete part R_d and
-    M = R_d R, tr(R R_axis(theta) R_d) = A cos(theta) + B sin(theta) + C is maximised at atan2(B, A)), or a
-    list of (R_s, t_s) transforms to choose from. No symmetries: the pose unchanged.
+    M = R_d R, tr(R R_axis(theta) R_d) = A cos(theta) + B sin(theta) + C is maximised at atan2(B, A); a
+    sphere-like one, :func:`full_rotation`, or a :class:`FullRotation`: the identity rotation, t + R c - c), or
+    a list of (R_s, t_s) transforms to choose from. No symmetries: the pose unchanged.
     """
     R = np.asarray(R, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64).reshape(-1)
     if R.shape != (3, 3) or t.shape != (3,) or not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
         raise ValueError(f"pose must be a finite 3x3 R and 3-vector t, got shapes {R.shape}, {t.shape}")
+    group = info_or_transforms if isinstance(info_or_transforms, FullRotation) else (
+        None if isinstance(info_or_transforms, (list, tuple)) else full_rotation(info_or_transforms))
+    if group is not None:  # every rotation about the centre: R_s = R^T makes the rotation the identity
+        rs, ts = group.transform(R.T)
+        return R @ rs, R @ ts + t
     if isinstance(info_or_transforms, (list, tuple)):
         candidates = [(np.asarray(rs, dtype=np.float64), np.asarray(ts, dtype=np.float64).reshape(3))
                       for rs, ts in info_or_transforms]

@@ -1,7 +1,9 @@
 """Pose error functions, as the BOP toolkit defines them (our own implementation).
 
 All poses map model to camera (mm); ``points`` are model vertices (N, 3); ``symmetries`` is the list of
-(R_s, t_s) from :func:`hccepose.core.geometry.symmetry_transforms` (identity included).
+(R_s, t_s) from :func:`hccepose.core.geometry.symmetry_transforms` (identity included), or a
+:class:`~hccepose.core.geometry.FullRotation` for a sphere-like object: MSSD / MSPD are then the minimum over
+every rotation about its centre c (:func:`full_rotation_errors`).
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from hccepose.core.geometry import transform_points
+from hccepose.core.geometry import FullRotation, rotation_about_axis, transform_points
 
 Pose = tuple[np.ndarray, np.ndarray]
 Symmetries = Sequence[tuple[np.ndarray, np.ndarray]]
@@ -57,6 +59,8 @@ def _project_cam(K: np.ndarray, cam_points: np.ndarray) -> np.ndarray:
 def mssd_mspd(R_e, t_e, R_g, t_g, K, points, symmetries, chunk: int = 128) -> tuple[float, float]:
     """MSSD (mm) and MSPD (px, not yet scaled by 640 / image width) in one pass over the symmetries, given as a
     list of (R_s, t_s) or as the arrays of :func:`stack_symmetries`. With ``K=None`` only MSSD (MSPD is NaN)."""
+    if isinstance(symmetries, FullRotation):
+        return full_rotation_errors(R_e, t_e, R_g, t_g, K, points, symmetries.centre)
     is_stacked = isinstance(symmetries, tuple) and len(symmetries) == 2 and np.ndim(symmetries[0]) == 3
     Rs, ts = symmetries if is_stacked else stack_symmetries(symmetries)
     est = transform_points(R_e, t_e, points)
@@ -68,6 +72,43 @@ def mssd_mspd(R_e, t_e, R_g, t_g, K, points, symmetries, chunk: int = 128) -> tu
         if est_uv is not None:
             best_2d = min(best_2d, float(((_project_cam(K, gts) - est_uv[None]) ** 2).sum(axis=2).max(axis=1).min()))
     return float(np.sqrt(best_3d)), (float(np.sqrt(best_2d)) if est_uv is not None else float("nan"))
+
+
+def full_rotation_errors(R_e, t_e, R_g, t_g, K, points, centre) -> tuple[float, float]:
+    """MSSD (mm) and MSPD (px; NaN with ``K=None``) of an object symmetric under every rotation about ``centre``
+    (model frame, mm): the minimum over rotations R_s about it of the largest distance.
+
+    With y = R_e (x - c) and the posed centres c_e = R_e c + t_e, c_g = R_g c + t_g, the GT point of x under a
+    symmetry is c_g + Q y for some rotation Q (all Q occur). MSSD: Q = I gives |c_e - c_g| for every point,
+    and no Q does better when the points are centrally symmetric about c (of y and -y one is at least that
+    far), so MSSD = |c_e - c_g|. MSPD has no closed form: the largest image distance
+    max_y |pi(c_e + y) - pi(c_g + Q y)| is minimised over Q (rotation vector, Nelder-Mead from Q = I and
+    from small turns about the three axes), which bounds it from above; it lies between the image distance of
+    the two projected point sets (Hausdorff) and its value at Q = I."""
+    from scipy.optimize import minimize
+
+    R_e, R_g = np.asarray(R_e, dtype=np.float64), np.asarray(R_g, dtype=np.float64)
+    c = np.asarray(centre, dtype=np.float64).reshape(3)
+    c_e = R_e @ c + np.asarray(t_e, dtype=np.float64).reshape(3)
+    c_g = R_g @ c + np.asarray(t_g, dtype=np.float64).reshape(3)
+    mssd_value = float(np.linalg.norm(c_e - c_g))
+    if K is None:
+        return mssd_value, float("nan")
+    y = (np.asarray(points, dtype=np.float64) - c) @ R_e.T
+    est_uv = _project_cam(K, c_e + y)
+
+    def worst(w: np.ndarray) -> float:
+        angle = float(np.linalg.norm(w))
+        Q = rotation_about_axis(w, angle) if angle > 0 else np.eye(3)
+        return float(((_project_cam(K, c_g + y @ Q.T) - est_uv) ** 2).sum(axis=1).max())
+
+    best = worst(np.zeros(3))
+    if best > 0:
+        for start in (np.zeros(3), *(0.05 * e for e in np.eye(3))):
+            res = minimize(worst, start, method="Nelder-Mead", options={"xatol": 1e-6, "fatol": 1e-9,
+                                                                         "maxiter": 600})
+            best = min(best, float(res.fun))
+    return mssd_value, float(np.sqrt(best))
 
 
 def mssd(R_e, t_e, R_g, t_g, points, symmetries: Symmetries) -> float:

@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from hccepose.bop import BopDataset, PoseResult, TestTarget, load_test_targets
 from hccepose.bop.models_dir import load_models_dir
-from hccepose.core.geometry import symmetry_transforms
+from hccepose.core.geometry import FullRotation, full_rotation, symmetry_transforms
 from hccepose.evaluate import matching, pose_errors
 from hccepose.evaluate.visibility import scores_by_visibility
 from hccepose.mesh import Mesh
@@ -33,7 +33,7 @@ class ObjectModel:
     points: np.ndarray
     diameter: float
     symmetric: bool
-    symmetries: tuple[np.ndarray, np.ndarray]  # stacked (S, 3, 3), (S, 3), identity first
+    symmetries: tuple[np.ndarray, np.ndarray] | FullRotation  # stacked (S, 3, 3), (S, 3), identity first; or SO(3)
 
 
 def models_folder(dataset: BopDataset) -> Path:
@@ -55,7 +55,7 @@ def load_object_models(dataset: BopDataset, obj_ids: Sequence[int]) -> dict[int,
             points=meshes[obj_id].vertices,
             diameter=float(info.diameter),
             symmetric=info.is_symmetric,
-            symmetries=pose_errors.stack_symmetries(symmetry_transforms(info)),
+            symmetries=full_rotation(info) or pose_errors.stack_symmetries(symmetry_transforms(info)),
         )
     return out
 
