@@ -93,8 +93,8 @@ def test_demo_renderer_reaches_every_synth_split_and_the_dataset_key(tmp_path, m
     monkeypatch.setattr(synth, "generate_split", lambda cfg: seen.append(cfg) or _Summary())
     cfg = DemoConfig(out=str(tmp_path), renderer="cycles", device="cuda")
     build_dataset(cfg, "cup", tmp_path / "dataset")
-    assert [(c.split, c.renderer, c.device) for c in seen] == [("train_pbr", "cycles", "cuda"), ("val", "cycles", "cuda"),
-                                                              ("test", "cycles", "cuda")]
+    assert [(c.split, c.renderer, c.device) for c in seen] == [("train_pbr", "cycles", "cuda"),
+                                                              ("val", "cycles", "cuda"), ("test", "cycles", "cuda")]
     key = json.loads((tmp_path / "dataset" / "demo_dataset.json").read_text())
     assert key["renderer"] == "cycles"
     seen.clear()
