@@ -121,8 +121,8 @@ def _switches(ids: np.ndarray) -> int | None:
     n = 0
     for j in range(ids.shape[1]):
         seen = [i for i in ids[:, j] if i >= 0]
-        n += sum(a != b for a, b in zip(seen, seen[1:]))
-    return n
+        n += sum(int(a != b) for a, b in zip(seen, seen[1:]))
+    return int(n)
 
 
 def main(argv: list[str] | None = None) -> int:
