@@ -19,7 +19,7 @@ checkpoints and the detector. Per scene, in frame (im_id) order, three methods r
   be shared (``load``: os.getloadavg() before and after), so the timings are noisy.
 
 Usage: ``python benchmarks/track.py --dataset DIR [--split test] --checkpoints RUN --detector RUN
-[--runtime onnxruntime] [--scenes 0 1] [--no-vsd]``
+[--runtime onnxruntime] [--scenes 0 1] [--no-vsd] [--min-confidence C]``
 """
 
 from __future__ import annotations
@@ -134,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runtime", default="onnxruntime", choices=("torch", "onnxruntime"))
     p.add_argument("--scenes", type=int, nargs="+", default=None)
     p.add_argument("--no-vsd", action="store_true")
+    p.add_argument("--min-confidence", type=float, default=None,
+                   help="the PnP's success floor for both methods (default: the estimator's)")
     args = p.parse_args(argv)
     load0 = os.getloadavg()
     ds = BopDataset(args.dataset)
@@ -142,8 +144,10 @@ def main(argv: list[str] | None = None) -> int:
     points = {o: np.asarray(m.vertices, np.float64)[:: max(1, len(m.vertices) // 2000)] for o, m in meshes.items()}
     symmetric = {o: bool(i.symmetries_discrete or i.symmetries_continuous) for o, i in infos.items()}
     diameters = {o: i.diameter for o, i in infos.items()}
-    estimator = Estimator.from_checkpoints(args.checkpoints, detector=args.detector, runtime=args.runtime)
+    extra = {} if args.min_confidence is None else {"min_confidence": args.min_confidence}
+    estimator = Estimator.from_checkpoints(args.checkpoints, detector=args.detector, runtime=args.runtime, **extra)
     report: dict = {"dataset": args.dataset, "split": args.split, "runtime": args.runtime, "scenes": {},
+                    "min_confidence": estimator.settings.pnp.min_confidence,
                     "threads": os.cpu_count()}
     rows: dict[str, list[PoseResult]] = {m: [] for m in METHODS}
     for scene_id in args.scenes if args.scenes is not None else split.scene_ids:
