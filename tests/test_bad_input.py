@@ -216,6 +216,7 @@ PRED = "predict --checkpoints {base}/junk.bin --dataset {base}/ds --gt-boxes --o
 TRAIN = "train --dataset {base}/ds --obj-id 1 --split test --preset lite --iterations 1 --workers 0 --out {out}"
 DEMO = "demo --out {out} --iterations 2 --train-scenes 1 --test-scenes 1"
 
+SCORE = "score --dataset {base}/ds --checkpoints {base}/junk.bin --detector {base}/junk.bin --out {out}"
 TRACK = "track --checkpoints {base}/junk.bin --detector {base}/junk.bin --out {out}"
 
 
@@ -449,6 +450,12 @@ CASES = [
     Case("synth-merge not a shard", "synth-merge {case}/plain --out {out}", words=("not a finished shard",
                                                                                      "shard.json"),
          setup=_user_folder("plain", "mine.txt"), keep=("plain/mine.txt",)),
+    # ---- score
+    Case("score dataset missing", SCORE.replace("{base}/ds", "{case}/none"), words=("--dataset", "not a folder")),
+    Case("score split missing", SCORE + " --split val", words=("--split", "no split folder")),
+    Case("score out inside the dataset", SCORE.replace("{out}", "{base}/ds/preds"), words=("--out",)),
+    Case("score junk detector", SCORE, words=("junk.bin",)),
+    Case("score threads text", SCORE + " --threads many", words=("--threads",)),
     # ---- track
     Case("track video not a video", TRACK + " --video {case}/v.mp4 --camera {case}/k.json",
          words=("--video", "not a video"), setup=_track_files),

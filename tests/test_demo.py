@@ -8,7 +8,8 @@ import json
 from dataclasses import replace
 
 from hccepose.bop import Detection
-from hccepose.demo import DemoConfig, median_image_ms, run_demo
+from hccepose.demo import DemoConfig, run_demo
+from hccepose.pipeline import median_image_ms
 
 TIMINGS = ("eval_seconds", "timings_ms", "time")
 

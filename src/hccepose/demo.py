@@ -33,6 +33,7 @@ from hccepose.core.devices import check_device
 from hccepose.core.io import atomic_write_json, ensure_owned_or_new, mark_owned, remove_owned
 from hccepose.core.threads import parse_threads
 from hccepose.model.checkpoint_files import LAST_CHECKPOINT
+from hccepose.pipeline import detect_and_score, evaluate_and_report, predict_three_ways
 from hccepose.synth.generate import MAX_IMAGE_SIDE, RENDERERS
 from hccepose.synth.objects import BUILTIN_OBJECTS, DEFAULT_OBJECT
 from hccepose.synth.scene import PLACEMENTS
@@ -195,38 +196,8 @@ def train_box_detector(cfg: DemoConfig, dataset: Path, run_dir: Path) -> dict:
     return _reuse_or_train(run_dir, key, CHECKPOINT_NAME, lambda: train_detector(det_cfg))
 
 
-def detect_and_score(cfg: DemoConfig, dataset: Path, detector_dir: Path, out_file: Path) -> tuple[dict, dict]:
-    """The trained detector on the scored split's target images -> ``out_file`` (BOP 2023 detections); returns
-    its COCO box AP there and (apart: timings are not scores) its time per image."""
-    from hccepose.bop import BopDataset, save_detections
-    from hccepose.detect.predictor import Detector, detect_split
-    from hccepose.evaluate.detections import detection_scores
-    from hccepose.evaluate.runner import default_targets
-
-    bop = BopDataset(dataset)
-    split = bop.split(cfg.score_split)
-    keys = sorted({(t.scene_id, t.im_id) for t in default_targets(bop, cfg.score_split)})
-    detector = Detector.from_checkpoint(detector_dir, device=cfg.device, flip=cfg.detector_flip)
-    dets, empty = detect_split(detector, split, keys)
-    save_detections(out_file, dets)
-    scores = detection_scores(split, dets, keys)
-    return {**scores, "images": len(keys), "images_without_detections": empty}, \
-        {"median_ms_per_image": median_image_ms(dets)}
-
-
-def median_image_ms(dets: list) -> float | None:
-    """The median detector time per image (each image's detections carry its time) in ms; None without any."""
-    per_image = sorted({(d.scene_id, d.image_id): 1e3 * d.time for d in dets}.values())
-    return round(per_image[len(per_image) // 2], 1) if per_image else None
-
-
 def run_demo(cfg: DemoConfig) -> dict:
     """Run the six stages; returns a summary with the scores and where everything is."""
-    from hccepose.evaluate.api import evaluate_results, write_scores
-    from hccepose.inference.config import PredictConfig
-    from hccepose.inference.predict import predict_split
-    from hccepose.report.page import write_report
-
     check_device(cfg.device)
     out = Path(cfg.out)
     if cfg.fresh:
@@ -255,33 +226,16 @@ def run_demo(cfg: DemoConfig) -> dict:
                      lambda: train_network(cfg, dataset, run_dir))
     split = cfg.score_split
     detection, detection_timing = stage("detect_s", f"[4/6] detecting on the {split} split -> {dets_file}",
-                      lambda: detect_and_score(cfg, dataset, det_dir, dets_file))
-    checkpoints = [run_dir / LAST_CHECKPOINT]
-    common = {"dataset": dataset, "split": split, "checkpoints": checkpoints, "device": cfg.device,
-              "progress": cfg.progress, "threads": cfg.threads}
-    pred = stage("predict_s", f"[5/6] predicting on the {split} split from the detections -> {pred_dir}, and from "
-                 f"GT boxes -> {oracle_dir}",
-                 lambda: (predict_split(PredictConfig(out=pred_dir, detections=dets_file, **common)),
-                          predict_split(PredictConfig(out=oracle_dir, gt_boxes=True, **common)),
-                          predict_split(PredictConfig(out=out / "predictions_rgbd", detections=dets_file, depth=True,
-                                                      **common))))  # RGB-D: the same network and boxes with depth
-
-    def evaluate(p) -> dict:  # noqa: ANN001
-        return evaluate_results(dataset, split, p.results_csv, segmentation_json=p.segmentation_json,
-                                coords_dir=Path(p.results_csv).parent / "coords", progress=cfg.progress)
-
-    def evaluate_and_report() -> tuple[dict, Path]:
-        scores = evaluate(pred[0])
-        oracle = evaluate(pred[1])
-        scores["detector"] = detection
-        scores["oracle_gt_boxes"] = {k: v for k, v in oracle.items() if k != "estimates"}
-        scores["rgbd"] = {k: v for k, v in evaluate(pred[2]).items() if k != "estimates"}
-        write_scores(scores_path, scores)
-        return scores, write_report(pred_dir, scores_path=scores_path, dataset=dataset, split=split,
-                                    out_dir=out / "report")
-
+                                        lambda: detect_and_score(dataset, split, det_dir, dets_file, cfg.device,
+                                                                 cfg.detector_flip))
+    pred = stage("predict_s", f"[5/6] predicting on the {split} split from the detections -> {pred_dir}, from "
+                 f"GT boxes -> {oracle_dir} and with depth", lambda: predict_three_ways(
+                     dataset, split, [run_dir / LAST_CHECKPOINT], dets_file, out, cfg.device, cfg.progress,
+                     cfg.threads))
     scores_path = out / "scores.json"
-    scores, report = stage("eval_report_s", "[6/6] evaluating both and writing the report", evaluate_and_report)
+    scores, report = stage("eval_report_s", "[6/6] evaluating all three and writing the report",
+                           lambda: evaluate_and_report(dataset, split, pred, detection, scores_path, out / "report",
+                                                       cfg.progress))
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 + \
         resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     summary = {"object": obj, "dataset": str(dataset), "detector": str(det_dir), "run": str(run_dir),

@@ -30,6 +30,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "warmup": ("hccepose.cli.warmup", "compile the numba kernels into numba's cache (once, after installing)"),
     "eval": ("hccepose.cli.evaluate", "score a results CSV: BOP19 AR, ADD(-S), coordinates, segmentation"),
     "report": ("hccepose.cli.report", "write an HTML report for a prediction folder"),
+    "score": ("hccepose.cli.score", "detect, predict (detections, GT boxes, RGB-D), eval and report a split, as the "
+              "demo does"),
     "demo": ("hccepose.cli.demo", "the whole pipeline on a built-in object: synth, train, predict, eval, report"),
     "ablate": ("hccepose.cli.ablate", "the paper's ablations over several seeds, with bootstrap intervals and "
                "paired tests"),
