@@ -205,3 +205,25 @@ def test_full_rotation_mspd_lies_between_its_analytic_bounds():
     assert 6.5 < lower <= mspd <= at_identity + 1e-9
     assert at_identity == pytest.approx(pose_errors.mssd_mspd(R, t_e, R, t_g, K_BALL, pts, [(np.eye(3),
                                                                                              np.zeros(3))])[1])
+
+
+def test_the_evaluator_reads_two_continuous_axes_as_the_full_group(tmp_path):
+    """A models/ folder whose sphere has continuous symmetries about z and x (as ``models --detect-symmetries``
+    writes them): the evaluator's object model carries the full group, not the two circles."""
+    import trimesh
+
+    from hccepose.bop import BopDataset
+    from hccepose.bop.models_dir import save_models_dir
+    from hccepose.core.geometry import FullRotation
+    from hccepose.evaluate.runner import load_object_models
+    from hccepose.mesh import Mesh, compute_model_info
+
+    tm = trimesh.creation.icosphere(2, radius=30.0)
+    mesh = Mesh(np.asarray(tm.vertices), np.asarray(tm.faces), None, None, None, "ball")
+    axes = [{"axis": [0, 0, 1], "offset": [0, 0, 0]}, {"axis": [1, 0, 0], "offset": [0, 0, 0]}]
+    save_models_dir(tmp_path / "models", {1: mesh}, {1: compute_model_info(mesh, symmetries_continuous=axes)})
+    model = load_object_models(BopDataset(tmp_path), [1])[1]
+    assert isinstance(model.symmetries, FullRotation) and np.allclose(model.symmetries.centre, 0.0)
+    R_e, t = rotation_about_axis((1, 1, 1), 2.0), np.array([0.0, 0.0, 400.0])
+    assert pose_errors.mssd_mspd(R_e, t, np.eye(3), t, K_BALL, model.points, model.symmetries)[0] == \
+        pytest.approx(0.0, abs=1e-9)
