@@ -85,6 +85,8 @@ def shrink(argv: list[str]) -> list[str]:
     after = out.index("hccepose.cli") + 1 if "hccepose.cli" in out else 1  # the subcommand's position
     sub = out[after] if after < len(out) and out[after] in EXTRA else None
     overrides = {**TINY, **(MULTI_NODE if "--nnodes" in out else {})}
+    if "--shard" in out:  # N shards need at least N scenes: the block's own count stays
+        del overrides["--scenes"]
     for i, arg in enumerate(out[:-1]):
         if arg in overrides:
             out[i + 1] = overrides[arg]

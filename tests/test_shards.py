@@ -22,7 +22,8 @@ from hccepose.synth.shards import ShardSpec, parse_shard
 def _models(folder: Path, size: float = 40.0) -> Path:
     box = trimesh.creation.box((size, 30.0, 20.0))
     v = np.asarray(box.vertices)
-    save_models_dir(folder, {1: Mesh(v, box.faces, vertex_colors=((v - v.min(0)) / np.ptp(v, 0) * 255).astype(np.uint8))})
+    colours = ((v - v.min(0)) / np.ptp(v, 0) * 255).astype(np.uint8)
+    save_models_dir(folder, {1: Mesh(v, box.faces, vertex_colors=colours)})
     return folder
 
 

@@ -1,5 +1,6 @@
-"""A training (pose or detector) stopped by SIGTERM / Ctrl-C writes its final last.pt and a ``stopped`` record (signal, step) in
-metrics.jsonl and exits 128 + 15; a time-budgeted run's progress keeps a fixed step total, the budget apart."""
+"""A training (pose or detector) stopped by SIGTERM / Ctrl-C writes its final last.pt and a ``stopped`` record
+(signal, step) in metrics.jsonl and exits 128 + 15; a time-budgeted run's progress keeps a fixed step total, the
+budget apart."""
 
 from __future__ import annotations
 

@@ -16,6 +16,9 @@ log = logging.getLogger(__name__)
 
 WINDOW_KEYS = ("loss", "mask_loss", "code_loss", "bit_error")
 
+#: the expected-time line: measured over ESTIMATE_STEPS steps after the first ESTIMATE_SKIP (warm-up)
+ESTIMATE_SKIP, ESTIMATE_STEPS = 5, 20
+
 
 class MetricsLogger:
     """metrics.jsonl (one JSON object per record, ``"kind": "train"|"val"|"decode_levels"|"end"``) + TensorBoard
@@ -80,7 +83,11 @@ class ProgressBar:
     """A tqdm bar over the run's steps (ETA, loss); or, with ``log_seconds`` and no bar, one log line at most every
     ``log_seconds`` seconds (step, share done, loss, steps/s, ETA) so that a run without a terminal still shows
     that it is alive; or nothing. The step total stays fixed; a time-budgeted run (``budget_minutes``) shows the
-    budget used beside it (``budget 1.2/5 min``), since it ends at whichever comes first."""
+    budget used beside it (``budget 1.2/5 min``), since it ends at whichever comes first.
+
+    Once per run, after ``ESTIMATE_SKIP + ESTIMATE_STEPS`` steps, it prints the expected time of the rest
+    (:meth:`estimate_line`), measured over the steps after the first ``ESTIMATE_SKIP`` (kernel compilation).
+    """
 
     def __init__(self, enabled: bool, total: int, initial: int, desc: str, log_seconds: float | None = None,
                  clock=time.monotonic, budget_minutes: float | None = None) -> None:
@@ -89,6 +96,8 @@ class ProgressBar:
         self.budget_minutes = budget_minutes
         self._start_step, self._start = initial, clock()
         self._last_log = self._start
+        self._estimate_from: float | None = None  # when step initial + ESTIMATE_SKIP was done
+        self.estimate: str | None = None
         if enabled:
             from tqdm import tqdm
 
@@ -103,6 +112,7 @@ class ProgressBar:
     def update(self, loss: float | None) -> None:
         """One step done."""
         self.step += 1
+        self._maybe_estimate()
         if self.bar is not None:
             self.bar.update(1)
             post = {} if loss is None else {"loss": f"{loss:.4f}"}
@@ -116,6 +126,24 @@ class ProgressBar:
             if now - self._last_log >= self.log_seconds or self.step >= self.total:
                 self._last_log = now
                 log.info("%s", self.line(loss, now))
+
+    def _maybe_estimate(self) -> None:
+        done = self.step - self._start_step
+        if done == ESTIMATE_SKIP:
+            self._estimate_from = self.clock()
+        elif done == ESTIMATE_SKIP + ESTIMATE_STEPS and self._estimate_from is not None and self.step < self.total:
+            self.estimate = self.estimate_line(ESTIMATE_STEPS / max(self.clock() - self._estimate_from, 1e-9))
+            if self.bar is not None:
+                self.bar.write(self.estimate)
+            else:
+                log.info("%s", self.estimate)
+
+    def estimate_line(self, rate: float) -> str:
+        """``desc: R steps/s over steps A-B, expected M min for the remaining N steps``."""
+        first = self._start_step + ESTIMATE_SKIP
+        left = self.total - self.step
+        return (f"{self.desc}: {rate:.2f} steps/s over steps {first + 1}-{first + ESTIMATE_STEPS}, expected "
+                f"{left / rate / 60:.1f} min for the remaining {left} steps")
 
     def line(self, loss: float | None, now: float) -> str:
         """``desc: step S/T (P %), loss L, R steps/s, ETA E``."""
