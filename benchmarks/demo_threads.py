@@ -9,6 +9,8 @@ Options (each run is a fresh process, so the OpenMP variables are set before tor
 - ``2``: two torch threads, libgomp's default waiting (threads spin for a while at each barrier);
 - ``2-passive``: two threads with ``OMP_WAIT_POLICY=PASSIVE`` (a thread that waits at a barrier sleeps at once
   and gives its core to whichever thread, of ours or another program, is runnable);
+- ``2-spin10k``: two threads that spin 10,000 rounds (``GOMP_SPINCOUNT``, libgomp's; its default is 300,000)
+  before they sleep;
 - ``1``: one thread; ``1+loader``: one thread and one data-loading process;
 - ``auto``: the thread governor (core.threads), which switches between 2 and 1 by measured rate.
 
@@ -29,7 +31,8 @@ import tempfile
 import time
 from pathlib import Path
 
-OPTIONS = {"2": (2, {}, 0), "2-passive": (2, {"OMP_WAIT_POLICY": "PASSIVE"}, 0), "1": (1, {}, 0),
+OPTIONS = {"2": (2, {}, 0), "2-passive": (2, {"OMP_WAIT_POLICY": "PASSIVE"}, 0),
+           "2-spin10k": (2, {"GOMP_SPINCOUNT": "10000"}, 0), "1": (1, {}, 0),
            "1+loader": (1, {}, 1), "auto": ("auto", {}, 0)}
 
 
@@ -75,7 +78,7 @@ def child(what: str, dataset: Path, out: Path, steps: int, warmup: int, threads:
 
 def measure(what: str, option: str, competitors: int, dataset: Path, out: Path, steps: int, warmup: int) -> dict:
     threads, env_extra, workers = OPTIONS[option]
-    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OMP_WAIT_POLICY")}
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
     env.update(env_extra)
     busy = [mp.get_context("spawn").Process(target=_busy_loop, daemon=True) for _ in range(competitors)]
     for proc in busy:

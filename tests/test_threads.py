@@ -142,3 +142,35 @@ def test_training_governor_leaves_a_core_to_each_loader_worker():
         assert thread_governor("auto", torch.device("cuda"), workers=3).candidates == [4]
     finally:
         torch.set_num_threads(before)
+
+
+def _passive_in_fresh_process(env_value: str | None) -> str:
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    if env_value is not None:
+        env["OMP_WAIT_POLICY"] = env_value
+    code = ("import os, sys; from hccepose.core.threads import prefer_passive_waiting as p; "
+            "assert 'torch' not in sys.modules; r = p(); print(r, os.environ.get('OMP_WAIT_POLICY'))")
+    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                          check=True).stdout.strip()
+
+
+def test_passive_waiting_is_set_before_torch_starts_unless_the_user_chose():
+    assert _passive_in_fresh_process(None) == "True PASSIVE"
+    assert _passive_in_fresh_process("ACTIVE") == "False ACTIVE"
+    assert _passive_in_fresh_process("passive") == "True passive"
+
+
+def test_passive_waiting_is_not_claimed_once_torch_runs(monkeypatch):
+    import os
+
+    import torch  # noqa: F401
+
+    from hccepose.core.threads import prefer_passive_waiting
+
+    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
+    assert prefer_passive_waiting() is False
+    assert "OMP_WAIT_POLICY" not in os.environ

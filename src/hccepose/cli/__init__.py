@@ -14,6 +14,7 @@ import zipfile
 
 from hccepose.cli.flags import command_text, flag_name
 from hccepose.core.errors import ConfigError, HccePoseError, IncompleteSplitError
+from hccepose.core.threads import prefer_passive_waiting
 
 # subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -64,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; the only place where exceptions become ``hccepose CMD: error: ...`` (exit 2;
     ``HCCEPOSE_DEBUG=1`` keeps the traceback). Ctrl-C exits 130 without a traceback."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    prefer_passive_waiting()  # before any subcommand imports torch (core.threads says why)
     parser = argparse.ArgumentParser(prog="hccepose", description="HccePose(BF) 6D pose estimation.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():

@@ -11,12 +11,20 @@ count and keeps the faster one, probing the other again from time to time and at
 The thread count changes the order of floating-point reductions in the network's backward pass, so a run
 whose count changes with the machine's load is not bit-for-bit repeatable across loads; a fixed count
 (``--threads N``) is.
+
+Why passive waiting (:func:`prefer_passive_waiting`): by default torch's OpenMP threads (libgomp) spin for a
+while at each barrier before they sleep. With another program on the cores the spinning thread takes the core
+that the descheduled one needs, and a fixed two-thread run falls to about a third of its idle speed; with
+``OMP_WAIT_POLICY=PASSIVE`` a waiting thread sleeps at once, the run keeps over half of its idle speed, its
+numbers stay bit-identical and its idle speed does not change (``benchmarks/demo_threads.py``). The variable
+is read once, when the OpenMP runtime starts, so it must be set before torch is imported.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import sys
 import time
 from collections.abc import Callable
 
@@ -26,6 +34,21 @@ log = logging.getLogger(__name__)
 
 #: The value of the ``threads`` setting that lets the governor choose.
 AUTO = "auto"
+
+
+#: the OpenMP setting of :func:`prefer_passive_waiting`
+WAIT_POLICY_VARIABLE, WAIT_POLICY = "OMP_WAIT_POLICY", "PASSIVE"
+
+
+def prefer_passive_waiting() -> bool:
+    """Set ``OMP_WAIT_POLICY=PASSIVE`` for this process and the processes it starts, unless the user set the
+    variable or torch is already imported (then it would not take effect). Returns whether passive waiting is in
+    effect."""
+    current = os.environ.get(WAIT_POLICY_VARIABLE)
+    if current is None and "torch" not in sys.modules:
+        os.environ[WAIT_POLICY_VARIABLE] = WAIT_POLICY
+        return True
+    return (current or "").strip().upper() == WAIT_POLICY
 
 
 def usable_cores() -> int:
@@ -116,9 +139,13 @@ class ThreadGovernor:
             self.first_rate = rate
         elif not self.warned and rate < self.warn_below * self.first_rate:
             self.warned = True
+            hints = [] if self.adaptive else ["the threads setting auto lets the count adapt"]
+            if os.environ.get(WAIT_POLICY_VARIABLE, "").strip().upper() != WAIT_POLICY:
+                hints.append(f"{WAIT_POLICY_VARIABLE}={WAIT_POLICY} set before the program starts keeps waiting "
+                             "threads off the busy cores")
             log.warning("the loop runs at %.3g steps/s, %.0f %% of the %.3g steps/s of its first %.0f s: other "
                         "processes compete for the CPU%s", rate, 100 * rate / self.first_rate, self.first_rate,
-                        self.window_s, "" if self.adaptive else " (the threads setting auto lets the count adapt)")
+                        self.window_s, f" ({'; '.join(hints)})" if hints else "")
         if not self.adaptive:
             return
         other = next(c for c in self.candidates if c != current)
