@@ -142,6 +142,8 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=2, help="Cycles samples per pixel (denoised)")
     ap.add_argument("--threads", default="2")
     args = ap.parse_args()
+    result_stream = os.fdopen(os.dup(1), "w")  # the JSON; everything else (Blender's log included) to stderr
+    os.dup2(2, 1)
     if args.cycles_train_scenes >= args.train_scenes:
         raise SystemExit("--cycles-train-scenes must be below --train-scenes (mix keeps some raster scenes)")
     from hccepose.demo import build_dataset, default_object, train_box_detector, train_network
@@ -174,7 +176,8 @@ def main() -> None:
                       "detector_iterations": args.detector_iterations, "train_scenes": args.train_scenes,
                       "cycles_train_scenes": args.cycles_train_scenes, "samples": args.samples,
                       "chosen_on_val": chosen, "recipes": results, "data_s": round(data_s, 1),
-                      "total_s": round(time.perf_counter() - t0, 1), "cpu_count": os.cpu_count()}, indent=1))
+                      "total_s": round(time.perf_counter() - t0, 1), "cpu_count": os.cpu_count()}, indent=1),
+          file=result_stream, flush=True)
 
 
 if __name__ == "__main__":
