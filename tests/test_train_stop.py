@@ -31,6 +31,17 @@ def test_sigterm_leaves_a_final_checkpoint_and_a_stopped_record(tmp_path):
            "--input-size", "32", "--batch-size", "2", "--iterations", "100000", "--workers", "0", "--log-interval",
            "1", "--checkpoint-interval", "100000", "--no-tensorboard", "--no-progress", "--threads", "1",
            "--out", str(out)]
+    records, stopped, output = _stop_after_two_steps(cmd, out, signal.SIGTERM)
+    from hccepose.model import load_checkpoint
+
+    assert load_checkpoint(out / "last.pt").step == stopped["step"]  # the final checkpoint, at the stop
+    summary = json.loads([ln for ln in output.splitlines() if ln.startswith("{")][-1])
+    assert summary["status"] == "stopped" and summary["signal"] == "SIGTERM"
+
+
+def _stop_after_two_steps(cmd: list[str], out: Path, sig: signal.Signals) -> tuple[list, dict, str]:
+    """Run a training command, send ``sig`` once it logged step 2, and check the exit code and the records:
+    the metrics records, the one ``stopped`` record and the command's output."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")])}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
     try:
@@ -39,22 +50,18 @@ def test_sigterm_leaves_a_final_checkpoint_and_a_stopped_record(tmp_path):
             assert proc.poll() is None, proc.stdout.read().decode()
             assert time.monotonic() < deadline, "training did not start"
             time.sleep(0.2)
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(sig)
         output = proc.communicate(timeout=120)[0].decode()
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 128 + signal.SIGTERM, output
+    assert proc.returncode == 128 + sig, output
     records = _records(out / "metrics.jsonl")
     stopped = [r for r in records if r["kind"] == "stopped"]
-    assert len(stopped) == 1 and stopped[0]["signal"] == "SIGTERM", records[-3:]
+    assert len(stopped) == 1 and stopped[0]["signal"] == sig.name, records[-3:]
     assert records[-1]["kind"] == "end" and records[-1]["status"] == "stopped"
     assert 2 <= stopped[0]["step"] < 100000
-    from hccepose.model import load_checkpoint
-
-    assert load_checkpoint(out / "last.pt").step == stopped[0]["step"]  # the final checkpoint, at the stop
-    summary = json.loads([ln for ln in output.splitlines() if ln.startswith("{")][-1])
-    assert summary["status"] == "stopped" and summary["signal"] == "SIGTERM"
+    return records, stopped[0], output
 
 
 def test_sigterm_stops_the_detector_trainer_with_its_checkpoint_and_record(tmp_path):
@@ -63,29 +70,11 @@ def test_sigterm_stops_the_detector_trainer_with_its_checkpoint_and_record(tmp_p
     cmd = [sys.executable, "-m", "hccepose.cli", "detector", "train", "--dataset", str(root), "--batch-size", "2",
            "--iterations", "100000", "--workers", "0", "--log-interval", "1", "--checkpoint-interval", "100000",
            "--no-tensorboard", "--no-progress", "--threads", "1", "--device", "cpu", "--out", str(out)]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")])}
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
-    try:
-        deadline = time.monotonic() + 120
-        while not [r for r in _records(out / "metrics.jsonl") if r["kind"] == "train" and r["step"] >= 2]:
-            assert proc.poll() is None, proc.stdout.read().decode()
-            assert time.monotonic() < deadline, "training did not start"
-            time.sleep(0.2)
-        proc.send_signal(signal.SIGINT)
-        output = proc.communicate(timeout=120)[0].decode()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 128 + signal.SIGINT, output
-    records = _records(out / "metrics.jsonl")
-    stopped = [r for r in records if r["kind"] == "stopped"]
-    assert len(stopped) == 1 and stopped[0]["signal"] == "SIGINT", records[-3:]
-    assert records[-1]["kind"] == "end" and records[-1]["status"] == "stopped"
-    assert 2 <= stopped[0]["step"] < 100000
+    records, stopped, output = _stop_after_two_steps(cmd, out, signal.SIGINT)
     from hccepose.detect.checkpoint import load_detector_checkpoint
 
     ckpt = load_detector_checkpoint(out)
-    assert ckpt["step"] == stopped[0]["step"] and ckpt["status"] == "stopped"  # the final checkpoint, at the stop
+    assert ckpt["step"] == stopped["step"] and ckpt["status"] == "stopped"  # the final checkpoint, at the stop
     summary = json.loads([ln for ln in output.splitlines() if ln.startswith("{")][-1])
     assert summary["status"] == "stopped" and summary["signal"] == "SIGINT"
 

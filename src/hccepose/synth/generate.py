@@ -366,19 +366,12 @@ def _generate_scene(ctx: _Context, scene_id: int, on_image=None) -> _SceneResult
             gt_infos[im_id] = _write_image(ctx, scene_dir, im_id, rgb, ann, scene_id)
             cameras[im_id] = CameraInfo(ctx.K, cfg.depth_scale, cam.R_w2c, cam.t_w2c)
             gts[im_id] = [GTInstance(p.obj_id, R, t) for p, (_, R, t) in zip(layout.targets, targets)]
-            counts = Counter(p.obj_id for p, g in zip(layout.targets, gt_infos[im_id])
-                             if g.visib_fract >= TEST_TARGET_MIN_VISIB)
-            targets_out += [TestTarget(scene_id, im_id, o, n) for o, n in sorted(counts.items())]
+            targets_out += _image_targets(scene_id, im_id, gts[im_id], gt_infos[im_id])
             if on_image is not None:
                 on_image()
         else:
-            save_scene_camera(scene_dir / "scene_camera.json", cameras)
-            save_scene_gt(scene_dir / "scene_gt.json", gts)
-            save_scene_gt_info(scene_dir / "scene_gt_info.json", gt_infos)
-            all_infos = [g for v in gt_infos.values() for g in v]
-            return _SceneResult(scene_id, len(cameras), len(all_infos),
-                                sum(g.visib_fract >= cfg.min_visib for g in all_infos), targets_out,
-                                camera_tries, layout_try)
+            return _finish_scene(scene_dir, scene_id, cameras, gts, gt_infos, targets_out, cfg.min_visib,
+                                 camera_tries, layout_try)
         log.info("scene %d: layout %d gave no valid camera in %d tries; drawing a new layout",
                  scene_id, layout_try, cfg.max_camera_tries)
     if scene_dir.exists():
@@ -387,6 +380,23 @@ def _generate_scene(ctx: _Context, scene_id: int, on_image=None) -> _SceneResult
         f"scene {scene_id}: no camera saw a target object with visib_fract >= {cfg.min_visib} "
         f"({cfg.max_camera_tries} cameras for each of {cfg.max_layout_tries} layouts); lower min_visib, "
         f"use fewer distractors, or check the models' size (mm)")
+
+
+def _image_targets(scene_id: int, im_id: int, gts: list, infos: list) -> list[TestTarget]:
+    """BOP's test targets of one image: per object, its instances with visib_fract >= TEST_TARGET_MIN_VISIB."""
+    counts = Counter(g.obj_id for g, info in zip(gts, infos) if info.visib_fract >= TEST_TARGET_MIN_VISIB)
+    return [TestTarget(scene_id, im_id, o, n) for o, n in sorted(counts.items())]
+
+
+def _finish_scene(scene_dir: Path, scene_id: int, cameras: dict, gts: dict, gt_infos: dict,
+                  targets_out: list[TestTarget], min_visib: float, camera_tries: int, layout_try: int) -> _SceneResult:
+    """Write a finished scene's scene_camera / scene_gt / scene_gt_info files; what it holds."""
+    save_scene_camera(scene_dir / "scene_camera.json", cameras)
+    save_scene_gt(scene_dir / "scene_gt.json", gts)
+    save_scene_gt_info(scene_dir / "scene_gt_info.json", gt_infos)
+    all_infos = [g for v in gt_infos.values() for g in v]
+    return _SceneResult(scene_id, len(cameras), len(all_infos), sum(g.visib_fract >= min_visib for g in all_infos),
+                        targets_out, camera_tries, layout_try)
 
 
 def _generate_pbr_scene(ctx: _Context, scene_id: int, on_image=None) -> _SceneResult:
@@ -421,19 +431,12 @@ def _generate_pbr_scene(ctx: _Context, scene_id: int, on_image=None) -> _SceneRe
             gt_infos[im_id] = _write_image(ctx, scene_dir, im_id, rgb, ann, scene_id)
             cameras[im_id] = CameraInfo(K, cfg.depth_scale, cam.R_w2c, cam.t_w2c)
             gts[im_id] = [GTInstance(p.obj_id, R, t) for p, (_, R, t) in zip(scene.targets, targets)]
-            counts = Counter(p.obj_id for p, g in zip(scene.targets, gt_infos[im_id])
-                             if g.visib_fract >= TEST_TARGET_MIN_VISIB)
-            targets_out += [TestTarget(scene_id, im_id, o, n) for o, n in sorted(counts.items())]
+            targets_out += _image_targets(scene_id, im_id, gts[im_id], gt_infos[im_id])
             if on_image is not None:
                 on_image()
         else:
-            save_scene_camera(scene_dir / "scene_camera.json", cameras)
-            save_scene_gt(scene_dir / "scene_gt.json", gts)
-            save_scene_gt_info(scene_dir / "scene_gt_info.json", gt_infos)
-            all_infos = [g for v in gt_infos.values() for g in v]
-            return _SceneResult(scene_id, len(cameras), len(all_infos),
-                                sum(g.visib_fract >= cfg.min_visib for g in all_infos), targets_out,
-                                camera_tries, layout_try)
+            return _finish_scene(scene_dir, scene_id, cameras, gts, gt_infos, targets_out, cfg.min_visib,
+                                 camera_tries, layout_try)
         log.info("scene %d: drop %d gave no valid camera in %d tries; dropping again", scene_id, layout_try,
                  cfg.max_camera_tries)
     if scene_dir.exists():
