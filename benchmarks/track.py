@@ -45,9 +45,12 @@ METHODS = ("per_frame", "tracker", "tracker_smooth")
 VISIBLE = 0.1
 
 
-def run_method(name: str, estimator: Estimator, frames: list[np.ndarray], K: np.ndarray) -> tuple[list, list]:
-    """Per frame the estimates (obj_id, R, t, score, track_id) of one method, and per frame its milliseconds."""
-    tracker = None if name == "per_frame" else Tracker(estimator, K, TrackSettings(smooth=name == "tracker_smooth"))
+def run_method(name: str, estimator: Estimator, frames: list[np.ndarray], K: np.ndarray,
+               settings: dict | None = None) -> tuple[list, list]:
+    """Per frame the estimates (obj_id, R, t, score, track_id) of one method, and per frame its milliseconds
+    (``settings``: TrackSettings fields of the trackers)."""
+    tracker = None if name == "per_frame" else \
+        Tracker(estimator, K, TrackSettings(smooth=name == "tracker_smooth", **(settings or {})))
     out, ms = [], []
     for frame in frames:
         t0 = time.perf_counter()
@@ -136,7 +139,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-vsd", action="store_true")
     p.add_argument("--min-confidence", type=float, default=None,
                    help="the PnP's success floor for both methods (default: the estimator's)")
+    p.add_argument("--redetect-every", type=int, default=None, help="TrackSettings.redetect_every (default: its)")
     args = p.parse_args(argv)
+    tracker_settings = {} if args.redetect_every is None else {"redetect_every": args.redetect_every}
     load0 = os.getloadavg()
     ds = BopDataset(args.dataset)
     split = ds.split(args.split)
@@ -148,6 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     estimator = Estimator.from_checkpoints(args.checkpoints, detector=args.detector, runtime=args.runtime, **extra)
     report: dict = {"dataset": args.dataset, "split": args.split, "runtime": args.runtime, "scenes": {},
                     "min_confidence": estimator.settings.pnp.min_confidence,
+                    "redetect_every": TrackSettings(**tracker_settings).redetect_every,
                     "threads": os.cpu_count()}
     rows: dict[str, list[PoseResult]] = {m: [] for m in METHODS}
     for scene_id in args.scenes if args.scenes is not None else split.scene_ids:
@@ -160,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         estimator.estimate(frames[0], K)  # warm: numba kernels and sessions loaded before timing
         block = {"frames": len(frames), "instances": len(gts[0])}
         for m in METHODS:
-            ests, ms = run_method(m, estimator, frames, K)
+            ests, ms = run_method(m, estimator, frames, K, tracker_settings)
             block[m] = {**score(ests, gts, gt_infos, points, symmetric, diameters),
                         "fps": round(1e3 * len(ms) / sum(ms), 2), "median_ms": round(float(np.median(ms)), 2)}
             rows[m] += [PoseResult(scene_id, im, o, s, R, t, ms[k] / 1e3) for k, im in enumerate(ids)
