@@ -346,8 +346,7 @@ def _generate_scene(ctx: _Context, scene_id: int, on_image=None) -> _SceneResult
         layout = sample_layout(rng, ctx.meshes, diameters, ctx.obj_ids, ctx.layout, ctx.textures)
         if not layout.targets:
             continue
-        cameras, gts, gt_infos = {}, {}, {}
-        targets_out: list[TestTarget] = []
+        files = _SceneFiles(ctx, scene_dir, scene_id)
         path = video_path(ctx, rng, layout) if cfg.video else None
         for im_id in range(cfg.images_per_scene):
             for _ in range(cfg.max_camera_tries if path is None else 1):
@@ -363,15 +362,11 @@ def _generate_scene(ctx: _Context, scene_id: int, on_image=None) -> _SceneResult
             posed = targets + occluders
             rgb = render_rgb([m for m, _, _ in posed], [(R, t) for _, R, t in posed], ctx.K, cfg.width,
                              cfg.height, supersample=cfg.supersample, rng=rng, **look)
-            gt_infos[im_id] = _write_image(ctx, scene_dir, im_id, rgb, ann, scene_id)
-            cameras[im_id] = CameraInfo(ctx.K, cfg.depth_scale, cam.R_w2c, cam.t_w2c)
-            gts[im_id] = [GTInstance(p.obj_id, R, t) for p, (_, R, t) in zip(layout.targets, targets)]
-            targets_out += _image_targets(scene_id, im_id, gts[im_id], gt_infos[im_id])
+            files.add(im_id, rgb, ann, cam, [(p.obj_id, R, t) for p, (_, R, t) in zip(layout.targets, targets)])
             if on_image is not None:
                 on_image()
         else:
-            return _finish_scene(scene_dir, scene_id, cameras, gts, gt_infos, targets_out, cfg.min_visib,
-                                 camera_tries, layout_try)
+            return files.finish(camera_tries, layout_try)
         log.info("scene %d: layout %d gave no valid camera in %d tries; drawing a new layout",
                  scene_id, layout_try, cfg.max_camera_tries)
     if scene_dir.exists():
@@ -382,21 +377,36 @@ def _generate_scene(ctx: _Context, scene_id: int, on_image=None) -> _SceneResult
         f"use fewer distractors, or check the models' size (mm)")
 
 
-def _image_targets(scene_id: int, im_id: int, gts: list, infos: list) -> list[TestTarget]:
-    """BOP's test targets of one image: per object, its instances with visib_fract >= TEST_TARGET_MIN_VISIB."""
-    counts = Counter(g.obj_id for g, info in zip(gts, infos) if info.visib_fract >= TEST_TARGET_MIN_VISIB)
-    return [TestTarget(scene_id, im_id, o, n) for o, n in sorted(counts.items())]
+class _SceneFiles:
+    """What one scene writes beside its images: per image (:meth:`add`) the image files, its camera, GT poses,
+    GT info and BOP test targets (instances with visib_fract >= TEST_TARGET_MIN_VISIB); at the end
+    (:meth:`finish`) scene_camera / scene_gt / scene_gt_info."""
 
+    def __init__(self, ctx: _Context, scene_dir: Path, scene_id: int) -> None:
+        self.ctx, self.scene_dir, self.scene_id = ctx, scene_dir, scene_id
+        self.cameras: dict = {}
+        self.gts: dict = {}
+        self.gt_infos: dict = {}
+        self.targets: list[TestTarget] = []
 
-def _finish_scene(scene_dir: Path, scene_id: int, cameras: dict, gts: dict, gt_infos: dict,
-                  targets_out: list[TestTarget], min_visib: float, camera_tries: int, layout_try: int) -> _SceneResult:
-    """Write a finished scene's scene_camera / scene_gt / scene_gt_info files; what it holds."""
-    save_scene_camera(scene_dir / "scene_camera.json", cameras)
-    save_scene_gt(scene_dir / "scene_gt.json", gts)
-    save_scene_gt_info(scene_dir / "scene_gt_info.json", gt_infos)
-    all_infos = [g for v in gt_infos.values() for g in v]
-    return _SceneResult(scene_id, len(cameras), len(all_infos), sum(g.visib_fract >= min_visib for g in all_infos),
-                        targets_out, camera_tries, layout_try)
+    def add(self, im_id: int, rgb: np.ndarray, ann, cam: CameraPose, poses: list) -> None:  # noqa: ANN001
+        """Image ``im_id``: its rgb and annotation files, and its targets' poses ``(obj_id, R, t)`` (camera)."""
+        infos = _write_image(self.ctx, self.scene_dir, im_id, rgb, ann, self.scene_id)
+        self.gt_infos[im_id] = infos
+        self.cameras[im_id] = CameraInfo(self.ctx.K, self.ctx.cfg.depth_scale, cam.R_w2c, cam.t_w2c)
+        self.gts[im_id] = [GTInstance(o, R, t) for o, R, t in poses]
+        counts = Counter(o for (o, _, _), info in zip(poses, infos) if info.visib_fract >= TEST_TARGET_MIN_VISIB)
+        self.targets += [TestTarget(self.scene_id, im_id, o, n) for o, n in sorted(counts.items())]
+
+    def finish(self, camera_tries: int, layout_try: int) -> _SceneResult:
+        """Write the scene's three JSON files; what the scene holds."""
+        save_scene_camera(self.scene_dir / "scene_camera.json", self.cameras)
+        save_scene_gt(self.scene_dir / "scene_gt.json", self.gts)
+        save_scene_gt_info(self.scene_dir / "scene_gt_info.json", self.gt_infos)
+        infos = [g for v in self.gt_infos.values() for g in v]
+        return _SceneResult(self.scene_id, len(self.cameras), len(infos),
+                            sum(g.visib_fract >= self.ctx.cfg.min_visib for g in infos), self.targets, camera_tries,
+                            layout_try)
 
 
 def _generate_pbr_scene(ctx: _Context, scene_id: int, on_image=None) -> _SceneResult:
@@ -413,8 +423,7 @@ def _generate_pbr_scene(ctx: _Context, scene_id: int, on_image=None) -> _SceneRe
         scene = sample_pbr_scene(rng, ctx.meshes, diameters, ctx.obj_ids, ctx.layout, params, ctx.textures)
         if not scene.targets:
             continue
-        cameras, gts, gt_infos = {}, {}, {}
-        targets_out: list[TestTarget] = []
+        files = _SceneFiles(ctx, scene_dir, scene_id)
         for im_id in range(cfg.images_per_scene):
             for _ in range(cfg.max_camera_tries):
                 camera_tries += 1
@@ -428,15 +437,11 @@ def _generate_pbr_scene(ctx: _Context, scene_id: int, on_image=None) -> _SceneRe
             targets, _, ann = view
             settings = CyclesSettings(samples=cfg.samples, device=cfg.device, seed=int(rng.integers(2**31)))
             rgb = render_pbr(scene, cam, K, cfg.width, cfg.height, settings).rgb
-            gt_infos[im_id] = _write_image(ctx, scene_dir, im_id, rgb, ann, scene_id)
-            cameras[im_id] = CameraInfo(K, cfg.depth_scale, cam.R_w2c, cam.t_w2c)
-            gts[im_id] = [GTInstance(p.obj_id, R, t) for p, (_, R, t) in zip(scene.targets, targets)]
-            targets_out += _image_targets(scene_id, im_id, gts[im_id], gt_infos[im_id])
+            files.add(im_id, rgb, ann, cam, [(p.obj_id, R, t) for p, (_, R, t) in zip(scene.targets, targets)])
             if on_image is not None:
                 on_image()
         else:
-            return _finish_scene(scene_dir, scene_id, cameras, gts, gt_infos, targets_out, cfg.min_visib,
-                                 camera_tries, layout_try)
+            return files.finish(camera_tries, layout_try)
         log.info("scene %d: drop %d gave no valid camera in %d tries; dropping again", scene_id, layout_try,
                  cfg.max_camera_tries)
     if scene_dir.exists():
