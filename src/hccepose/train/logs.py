@@ -135,7 +135,7 @@ class ProgressBar:
             self.estimate = self.estimate_line(ESTIMATE_STEPS / max(self.clock() - self._estimate_from, 1e-9))
             if self.bar is not None:
                 self.bar.write(self.estimate)
-            else:
+            elif self.log_seconds is not None:  # the log-line mode; silent where the bar is off (other DDP ranks)
                 log.info("%s", self.estimate)
 
     def estimate_line(self, rate: float) -> str:
