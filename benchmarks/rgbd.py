@@ -134,7 +134,7 @@ def part_a(poses: int, seed: int) -> dict:
 def sensor_copy(src: Path, dst: Path, split: str = "test", seed: int = 10000) -> Path:
     """``dst``: the dataset ``src`` with ``split``'s depth images through the sensor model (the rest linked)."""
     from hccepose.bop import BopDataset, write_depth
-    from hccepose.synth.generate import SENSOR_STREAM
+    from hccepose.synth.scene_writer import SENSOR_STREAM
 
     if dst.exists():
         shutil.rmtree(dst)

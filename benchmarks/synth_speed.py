@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hccepose.synth import SynthConfig, generate_split
+from hccepose.synth import SynthConfig, generate_split, scene_writer
 from hccepose.synth import generate as gen
 from hccepose.synth.objects import BUILTIN_OBJECTS
 
@@ -32,18 +32,18 @@ def _profile(cfg: SynthConfig, repeats: int) -> dict:
 
     K = gen.camera_matrix(cfg)
     layout_params = replace(cfg.layout, targets_per_scene=cfg.targets_per_scene, distractors=cfg.distractors)
-    ctx = gen._Context(cfg, meshes, infos, ids, K, TextureSource(), Path(cfg.out), layout_params)
+    ctx = scene_writer.SceneContext(cfg, meshes, infos, ids, K, TextureSource(), Path(cfg.out), layout_params)
     rng = np.random.default_rng(0)
     layout = sample_layout(rng, meshes, {i: infos[i].diameter for i in ids}, ids, layout_params, ctx.textures)
     found = None
     while found is None:
-        found = gen._try_camera(ctx, rng, layout)
+        found = scene_writer.try_camera(ctx, rng, layout)
     _, targets, occluders, _ = found
     posed = targets + occluders
     stages: dict[str, list[float]] = {"camera_and_annotation": [], "render_rgb": [], "background": []}
     for _ in range(repeats):
         t0 = time.perf_counter()
-        while gen._try_camera(ctx, rng, layout) is None:
+        while scene_writer.try_camera(ctx, rng, layout) is None:
             pass
         t1 = time.perf_counter()
         bg = ctx.textures.sample(rng, cfg.height, cfg.width)

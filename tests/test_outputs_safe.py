@@ -156,7 +156,7 @@ def test_synth_overwrite_keeps_a_users_file_in_the_split(tmp_path):
 
 
 def test_interrupted_synth_is_refused_with_the_completing_command(tmp_path, monkeypatch, capsys):
-    from hccepose.synth import generate
+    from hccepose.synth import scene_writer
 
     root = tmp_path / "ds"
     argv = ["synth", "--objects", "block", "--split", "test", "--scenes", "2", "--images-per-scene", "1",
@@ -164,16 +164,16 @@ def test_interrupted_synth_is_refused_with_the_completing_command(tmp_path, monk
             "--out", str(root)]
     assert cli.main(argv) == 0
     assert (root / "test_targets_bop19.json").is_file()
-    real = generate._generate_scene
+    real = scene_writer.write_scene
 
     def dies_on_the_second(ctx, sid, **kw):  # noqa: ANN001, ANN202
         if sid == 1:
             raise KeyboardInterrupt
         return real(ctx, sid, **kw)
 
-    monkeypatch.setattr(generate, "_generate_scene", dies_on_the_second)
+    monkeypatch.setattr(scene_writer, "write_scene", dies_on_the_second)
     assert cli.main([*argv, "--overwrite"]) == 130
-    monkeypatch.setattr(generate, "_generate_scene", real)
+    monkeypatch.setattr(scene_writer, "write_scene", real)
     capsys.readouterr()
     assert not (root / "test_targets_bop19.json").exists()  # the stale targets went first
     with pytest.raises(IncompleteSplitError) as info:

@@ -373,9 +373,9 @@ def test_existing_split_needs_overwrite_and_impossible_cameras_fail_clearly(mode
 def test_a_dying_worker_is_an_error_not_a_hang(models, tmp_path, monkeypatch):
     import os
 
-    from hccepose.synth import generate as gen
+    from hccepose.synth import scene_writer
 
-    monkeypatch.setattr(gen, "_generate_scene", lambda ctx, scene_id, on_image=None: os._exit(3))
+    monkeypatch.setattr(scene_writer, "write_scene", lambda ctx, scene_id, on_image=None: os._exit(3))
     with pytest.raises(SynthError, match="worker process died"):
         generate_split(_cfg(models, tmp_path / "ds", scenes=2, workers=2))
 
