@@ -128,7 +128,7 @@ def main() -> None:
     for r in runs:
         base = idle[r["what"], r["option"]]
         r["ratio_to_idle"] = round(r["steps_per_s"] / base["steps_per_s"], 3)
-        r["ratio_to_idle_of_2"] = round(r["steps_per_s"] / idle[r["what"], args.options[0]]["steps_per_s"], 3)
+        r["ratio_to_first_option_idle"] = round(r["steps_per_s"] / idle[r["what"], args.options[0]]["steps_per_s"], 3)
         r["same_loss_as_idle"] = r["final_loss"] == base["final_loss"]
     print(json.dumps({"cpu": cpu_record(2), "detector_steps": args.detector_steps, "pose_steps": args.pose_steps,
                       "runs": runs}, indent=1))

@@ -52,7 +52,10 @@ def demo_config(args: argparse.Namespace, out: Path):  # noqa: ANN201
 
 
 def split_done(split_dir: Path) -> bool:
-    record = split_dir / "synth.json"
+    """Whether synth finished writing this split (its completion record says so)."""
+    from hccepose.synth.generate import SPLIT_COMPLETE_FILE
+
+    record = split_dir / SPLIT_COMPLETE_FILE
     return record.is_file() and json.loads(record.read_text()).get("complete") is True
 
 

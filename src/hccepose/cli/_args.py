@@ -7,9 +7,6 @@ import argparse
 
 from hccepose.core.devices import check_device  # noqa: F401 (re-exported for the subcommands)
 
-#: the largest image side accepted by ``synth`` / ``demo`` (8K); a larger one would allocate gigabytes
-MAX_IMAGE_SIDE = 8192
-
 
 def _number(text: str, kind: type) -> int | float:
     try:
@@ -35,22 +32,6 @@ def non_negative_int(text: str) -> int:
     value = int(_number(text, int))
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {value}")
-    return value
-
-
-def positive_float(text: str) -> float:
-    """A finite number > 0."""
-    value = float(_number(text, float))
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be a number > 0, got {value}")
-    return value
-
-
-def image_side(text: str) -> int:
-    """An image width/height in pixels: 8 .. MAX_IMAGE_SIDE."""
-    value = int(_number(text, int))
-    if not 8 <= value <= MAX_IMAGE_SIDE:
-        raise argparse.ArgumentTypeError(f"must be between 8 and {MAX_IMAGE_SIDE} pixels, got {value}")
     return value
 
 
