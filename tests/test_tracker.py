@@ -103,7 +103,7 @@ def _run(est, n, **settings):
 def test_the_detector_runs_on_the_first_frame_only_and_crops_follow_the_pose():
     frames = [[(1, _rot(k), np.array([-40.0 + 4 * k, 10.0, 600.0]), True)] for k in range(12)]
     est = FakeEstimator(frames)
-    tracker, out = _run(est, 12)
+    tracker, out = _run(est, 12, redetect_every=0)
     assert est.detect_calls == [0]
     assert all(len(o) == 1 and o[0].track_id == 0 for o in out)
     for k, o in enumerate(out):
@@ -114,18 +114,44 @@ def test_the_detector_runs_on_the_first_frame_only_and_crops_follow_the_pose():
         R_p, t_p = est.priors_seen[k][0]
         assert np.allclose(t_p, frames[k][0][2], atol=1e-9) and np.allclose(R_p, frames[k][0][1], atol=1e-9)
     assert tracker.states()[0]["state"] == "tracked"
+    est = FakeEstimator(frames)
+    _, out = _run(est, 12)  # the default: also every redetect_every (5) frames; the kept track owns its box
+    assert est.detect_calls == [0, 5, 10] and all(len(o) == 1 and o[0].track_id == 0 for o in out)
+
+
+def test_an_instance_whose_first_pose_failed_is_found_by_the_periodic_detector():
+    frames = [[(1, _rot(k), np.array([-40.0, 0.0, 600.0]), True), (1, _rot(k), np.array([40.0, 0.0, 600.0]), k >= 1)]
+              for k in range(8)]
+    est = FakeEstimator(frames)
+    orig = est.detect
+    # frame 0: the detector boxes the second instance too early (nothing there yet: its pose fails the gate)
+    est.detect = lambda image: orig(image) + ([BoxDetection(1, (260.0, 95.0, 40.0, 40.0), 0.9)] if est.frame == 0
+                                              else [])
+    _, out = _run(est, 8, redetect_every=4)
+    assert est.detect_calls == [0, 4]
+    assert [len(o) for o in out] == [1, 1, 1, 1, 2, 2, 2, 2]
+
+
+def test_a_lost_track_is_searched_for_search_frames_then_by_the_periodic_detector():
+    # instance b leaves for good at frame 5 while a stays: lost after the misses of frames 5 and 6
+    frames = [[(1, _rot(k), np.array([-40.0, 0.0, 600.0]), True), (1, _rot(k), np.array([40.0, 0.0, 600.0]), k < 5)]
+              for k in range(24)]
+    est = FakeEstimator(frames)
+    tracker, _ = _run(est, 24, lost_after=2, search_frames=3, redetect_every=10)
+    assert est.detect_calls == [0, 7, 8, 9, 10, 20]
+    assert [s["state"] for s in tracker.states()] == ["tracked", "lost"]
 
 
 def test_a_full_occlusion_is_lost_then_recovered_with_the_same_id():
     vis = [not 5 <= k <= 9 for k in range(16)]
     frames = [[(1, _rot(k), np.array([-30.0 + 3 * k, 0.0, 600.0]), vis[k])] for k in range(16)]
     est = FakeEstimator(frames)
-    tracker, out = _run(est, 16, lost_after=2)
+    tracker, out = _run(est, 16, lost_after=2, redetect_every=0)
     assert [len(o) for o in out] == [1] * 5 + [0] * 5 + [1] * 6  # found again on the first visible frame
     assert {o[0].track_id for o in out if o} == {0}
     assert est.detect_calls == [0, 7, 8, 9, 10]  # lost after the misses of frames 5 and 6: the detector from 7 on
     est2 = FakeEstimator(frames)
-    tracker2 = Tracker(est2, K, lost_after=2)
+    tracker2 = Tracker(est2, K, lost_after=2, redetect_every=0)
     states = []
     for k in range(7):
         est2.frame = k

@@ -6,9 +6,11 @@
    velocity of the frames before) and moves its last box (the predicted mask's) with the projected object centre
    to it; that box, grown by ``box_margin`` of its size and by ``motion_margin`` times the box centre's motion
    since the frame before, is the crop's box: the detector is skipped.
-2. The detector runs on the first frame, while a track is lost or an object has no track, and every
-   ``redetect_every`` frames. Its boxes that overlap a kept track are dropped; the others re-find lost tracks of
-   their object (nearest box centre first, one each) or start new ones (up to ``max_instances`` per object).
+2. The detector runs on the first frame, while an object has no kept track, for ``search_frames`` frames after
+   a track is lost, and every ``redetect_every`` frames (an instance the detector saw while its pose failed
+   gets another chance, a lost one that came back is found). Its boxes that overlap a kept track are dropped;
+   the others re-find lost tracks of their object (nearest box centre first, one each) or start new ones (up
+   to ``max_instances`` tracks per object, lost ones included).
 3. One :meth:`Estimator.estimate` call for all boxes, each PnP seeded with its track's predicted pose
    (``priors``; with depth, the ICP starts from it when the PnP finds none).
 4. The confidence gate: a pose that succeeded (PnP confidence >= the estimator's ``min_confidence``) with
@@ -54,7 +56,7 @@ class TrackSettings:
 
     obj_ids: tuple[int, ...] | None = setting(None, help="objects to track (default: every object the "
                                                          "estimator has a network for)", min=1)
-    max_instances: int = setting(4, help="tracks per object (instances followed at once)", min=1)
+    max_instances: int = setting(8, help="tracks per object (instances followed at once, lost ones included)", min=1)
     min_score: float = setting(0.3, help="detector boxes below this score start or re-find no track", min=0, max=1)
     keep_confidence: float = setting(0.0, help="a pose whose PnP confidence is below this is a miss (besides "
                                               "the PnP's own min_confidence: a pose must succeed)", min=0, max=1)
@@ -63,8 +65,10 @@ class TrackSettings:
     box_margin: float = setting(0.05, help="the projected box grown by this share of its size on each side", min=0)
     motion_margin: float = setting(1.0, help="... and by this many times its centre's motion since the frame "
                                              "before", min=0)
-    redetect_every: int = setting(0, help="run the detector every this many frames even when every track is kept "
+    redetect_every: int = setting(5, help="run the detector every this many frames even when every track is kept "
                                           "(0: only for lost tracks and untracked objects)", min=0)
+    search_frames: int = setting(30, help="frames after a track is lost during which the detector runs on every "
+                                          "frame to re-find it (later only every redetect_every frames)", min=0)
     duplicate_iou: float = setting(0.6, help="two tracks of one object whose boxes overlap more are one instance",
                                    above=0, max=1)
     smooth: bool = setting(False, help="return each track's filtered pose (a constant-velocity filter on SE(3))")
@@ -94,6 +98,7 @@ class Track:
     last_frame: int = -1
     misses: int = 0
     motion_px: float = 0.0
+    lost_frame: int = -1
 
     def record(self) -> dict[str, Any]:
         """The track's state as JSON types (one entry of tracks.jsonl)."""
@@ -195,11 +200,13 @@ class Tracker:
         return sorted(out, key=lambda e: e.track_id)
 
     def _needs_detector(self) -> bool:
-        every = self.settings.redetect_every
-        if self.frame_index == 0 or (every and self.frame_index % every == 0):
+        s = self.settings
+        if self.frame_index == 0 or (s.redetect_every and self.frame_index % s.redetect_every == 0):
             return True
         kept = {tr.obj_id for tr in self.tracks if tr.state != "lost"}
-        return any(tr.state == "lost" for tr in self.tracks) or any(o not in kept for o in self.obj_ids)
+        searching = any(tr.state == "lost" and self.frame_index - tr.lost_frame <= s.search_frames
+                        for tr in self.tracks)
+        return searching or any(o not in kept for o in self.obj_ids)
 
     def _track_job(self, tr: Track) -> _Job | None:
         """The crop box of a kept track: its last box (the predicted mask's) moved with the projected object
@@ -300,7 +307,7 @@ class Tracker:
         tr.misses += 1
         tr.state = "lost" if tr.misses >= self.settings.lost_after else "coasting"
         if tr.state == "lost":
-            tr.motion_px = 0.0
+            tr.motion_px, tr.lost_frame = 0.0, self.frame_index
 
     def _deduplicate(self, estimates: list[PoseEstimate]) -> list[PoseEstimate]:
         """Drop the less confident of two kept tracks of one object on one place (their boxes' IoU above
