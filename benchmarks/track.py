@@ -19,7 +19,7 @@ checkpoints and the detector. Per scene, in frame (im_id) order, three methods r
   be shared (``load``: os.getloadavg() before and after), so the timings are noisy.
 
 Usage: ``python benchmarks/track.py --dataset DIR [--split test] --checkpoints RUN --detector RUN
-[--runtime onnxruntime] [--scenes 0 1] [--no-vsd] [--min-confidence C]``
+[--runtime onnxruntime] [--scenes 0 1] [--no-vsd] [--min-confidence C] [--redetect-every N] [--max-instances N]``
 """
 
 from __future__ import annotations
@@ -140,8 +140,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--min-confidence", type=float, default=None,
                    help="the PnP's success floor for both methods (default: the estimator's)")
     p.add_argument("--redetect-every", type=int, default=None, help="TrackSettings.redetect_every (default: its)")
+    p.add_argument("--max-instances", type=int, default=None, help="TrackSettings.max_instances (default: its)")
     args = p.parse_args(argv)
-    tracker_settings = {} if args.redetect_every is None else {"redetect_every": args.redetect_every}
+    tracker_settings = {k: v for k, v in (("redetect_every", args.redetect_every),
+                                          ("max_instances", args.max_instances)) if v is not None}
     load0 = os.getloadavg()
     ds = BopDataset(args.dataset)
     split = ds.split(args.split)
@@ -154,6 +156,7 @@ def main(argv: list[str] | None = None) -> int:
     report: dict = {"dataset": args.dataset, "split": args.split, "runtime": args.runtime, "scenes": {},
                     "min_confidence": estimator.settings.pnp.min_confidence,
                     "redetect_every": TrackSettings(**tracker_settings).redetect_every,
+                    "max_instances": TrackSettings(**tracker_settings).max_instances,
                     "threads": os.cpu_count()}
     rows: dict[str, list[PoseResult]] = {m: [] for m in METHODS}
     for scene_id in args.scenes if args.scenes is not None else split.scene_ids:
