@@ -53,6 +53,7 @@ class DemoConfig:
                                  choices=tuple(BUILTIN_OBJECTS))
     iterations: int = setting(4000, help="pose training steps (the cpu recipe's network)", min=1)
     detector_iterations: int = setting(1000, help="detector training steps (its cpu preset)", min=1)
+    detector_batch_size: int = setting(16, help="detector training batch size", min=1)
     detector_flip: bool = setting(True, help="detect on each image and on its mirror (the Detector's flip); "
                                              "without it half the detector time, lower AP")
     minutes: float | None = setting(None, help="also a time budget for the pose training (stops at the earlier "
@@ -189,7 +190,8 @@ def train_box_detector(cfg: DemoConfig, dataset: Path, run_dir: Path) -> dict:
 
     threads = parse_threads(cfg.threads)
     det_cfg = DetectorTrainConfig(dataset=str(dataset), out=str(run_dir), preset="cpu",
-                                  iterations=cfg.detector_iterations, seed=cfg.seed, device=cfg.device,
+                                  iterations=cfg.detector_iterations, batch_size=cfg.detector_batch_size,
+                                  seed=cfg.seed, device=cfg.device,
                                   threads=None if threads == "auto" else threads, workers=cfg.loader_workers,
                                   progress=cfg.progress)
     key = {"dataset": str(dataset.resolve()), "dataset_settings": _dataset_key(dataset), **det_cfg.to_dict()}
