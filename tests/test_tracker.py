@@ -177,6 +177,21 @@ def test_two_instances_that_pass_each_other_keep_their_ids():
             assert np.allclose(e.t, gt[2]), (k, e.track_id)
 
 
+def test_a_track_that_slips_onto_another_instance_is_lost_and_keeps_its_id():
+    frames = []
+    for k in range(24):  # b passes behind a and is hidden there: its crop then finds a, a duplicate of a's track
+        xb = 80.0 - 8.0 * k
+        frames.append([(1, _rot(k), np.array([-10.0, 0.0, 500.0]), True),
+                       (1, _rot(-k), np.array([xb, 6.0, 700.0]), not -25.0 <= xb <= 5.0)])
+    est = FakeEstimator(frames)
+    tracker, out = _run(est, 24)
+    assert [len(o) for o in out] == [2] * 10 + [1] * 6 + [2] * 8
+    assert tracker.states()[1]["state"] == "tracked" and tracker.track_count == 2  # b found again as track 1
+    for k in range(16, 24):
+        assert [e.track_id for e in out[k]] == [0, 1] and np.allclose(out[k][1].t, frames[k][1][2])
+    assert est.detect_calls == [0, 5, 10, 11, 12, 13, 14, 15, 16, 20]  # searched for from the frame it was lost
+
+
 def test_two_tracks_on_one_instance_become_one():
     frames = [[(1, _rot(k), np.array([0.0, 0.0, 600.0]), True)] for k in range(4)]
     est = FakeEstimator(frames)

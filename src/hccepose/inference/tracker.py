@@ -17,8 +17,10 @@
    confidence >= ``keep_confidence`` (default 0: success alone) keeps its track
    ("tracked"); otherwise the track coasts on its prediction ("coasting", no pose returned) and after
    ``lost_after`` such frames in a row is "lost" (kept for re-identification by the detector). Two kept
-   tracks of one object whose boxes overlap by more than ``duplicate_iou`` are one instance: the
-   less confident one is dropped.
+   tracks of one object whose boxes overlap by more than ``duplicate_iou`` are one instance: a track begun
+   this frame gives way to an older one, else the less confident one does. The one that gives way is
+   dropped if it began this frame, else it goes back to where it was before this frame and is lost (two
+   instances that pass each other keep their ids: the detector re-finds the hidden one there).
 5. With ``smooth`` the returned pose is the filter's (gains ``smooth_rotation``, ``smooth_translation``,
    ``smooth_velocity``), else the measured one (the filter still predicts the next crop).
 """
@@ -48,6 +50,8 @@ TRACK_STATES = ("tracked", "coasting", "lost")
 _OWNED_IOU = 0.3
 #: a box narrower or lower than this (pixels, inside the image) gives no crop
 _MIN_BOX_PX = 4.0
+#: the Track fields a duplicate's track gets back (Tracker._deduplicate)
+_STATE_FIELDS = ("R", "t", "box", "confidence", "last_frame", "motion_px", "state", "misses", "lost_frame")
 
 
 @dataclass(frozen=True)
@@ -99,6 +103,7 @@ class Track:
     misses: int = 0
     motion_px: float = 0.0
     lost_frame: int = -1
+    before: tuple | None = None  # _STATE_FIELDS before this frame's update (None: the track began this frame)
 
     def record(self) -> dict[str, Any]:
         """The track's state as JSON types (one entry of tracks.jsonl)."""
@@ -295,6 +300,7 @@ class Tracker:
         if self.settings.smooth:
             est.R, est.t = R_f, t_f
         old = tr.box
+        tr.before = None if job.track is None else tuple(getattr(tr, name) for name in _STATE_FIELDS)
         tr.R, tr.t, tr.confidence, tr.state, tr.misses, tr.last_frame = est.R, est.t, est.confidence, "tracked", 0, \
             self.frame_index
         tr.box = _mask_box(est) or self.project_box(tr.obj_id, est.R, est.t) or est.detection.bbox
@@ -310,17 +316,28 @@ class Tracker:
             tr.motion_px, tr.lost_frame = 0.0, self.frame_index
 
     def _deduplicate(self, estimates: list[PoseEstimate]) -> list[PoseEstimate]:
-        """Drop the less confident of two kept tracks of one object on one place (their boxes' IoU above
-        ``duplicate_iou``): the track is removed, its id retired."""
+        """Of two kept tracks of one object on one place (their boxes' IoU above ``duplicate_iou``) one returns
+        no pose: a track begun this frame before an older one, else the less confident. A track that existed
+        before this frame goes back to its state before it, lost (its id kept for the detector to re-find it);
+        a track begun this frame is removed."""
         by_id = {tr.track_id: tr for tr in self.tracks}
         dropped: set[int] = set()
-        ranked = sorted(estimates, key=lambda e: -e.confidence)
+        # the older track keeps the instance (its id stays), then the more confident
+        ranked = sorted(estimates, key=lambda e: (by_id[e.track_id].before is None, -e.confidence))
         for i, a in enumerate(ranked):
             for b in ranked[i + 1:]:
                 if a.obj_id == b.obj_id and a.track_id not in dropped and b.track_id not in dropped and \
                         _iou(by_id[a.track_id].box, by_id[b.track_id].box) > self.settings.duplicate_iou:
                     dropped.add(b.track_id)
-        self.tracks = [tr for tr in self.tracks if tr.track_id not in dropped]
+        for tid in dropped:
+            tr = by_id[tid]
+            if tr.before is not None:
+                was_lost = tr.before[_STATE_FIELDS.index("state")] == "lost"
+                for name, value in zip(_STATE_FIELDS, tr.before):
+                    setattr(tr, name, value)
+                if not was_lost:
+                    tr.misses, tr.state, tr.lost_frame = self.settings.lost_after, "lost", self.frame_index
+        self.tracks = [tr for tr in self.tracks if tr.track_id not in dropped or tr.before is not None]
         return [e for e in estimates if e.track_id not in dropped]
 
     def _new_filter(self) -> PoseFilter:
