@@ -8,6 +8,8 @@ checkpoints and the detector. Per scene, in frame (im_id) order, three methods r
 - ``add_s_recall``: the share of GT instances with visib_fract >= 0.1 (BOP's targets) whose best-matching
   estimate of the object (lowest ADD(-S)) is within 0.1 diameter; ``ar``: BOP19 AR of the method's CSV
   (``hccepose.evaluate.evaluate_results``; VSD too unless ``--no-vsd``).
+- ``unfollowed``: the share of those targets that no estimate of the object is near (no crop box with IoU >
+  0.3 against the target's bbox_visib): instances the method does not follow at all.
 - ``jitter_mm`` / ``jitter_deg``: the frame-to-frame change of the pose error (the translation error vector,
   mm; the rotation error, deg) over consecutive frames where the instance was estimated correctly in both;
   ``jitter_ratio``: the tracker's over the per-frame estimator's (the target: <= 0.5).
@@ -19,7 +21,8 @@ checkpoints and the detector. Per scene, in frame (im_id) order, three methods r
   be shared (``load``: os.getloadavg() before and after), so the timings are noisy.
 
 Usage: ``python benchmarks/track.py --dataset DIR [--split test] --checkpoints RUN --detector RUN
-[--runtime onnxruntime] [--scenes 0 1] [--no-vsd] [--min-confidence C] [--redetect-every N] [--max-instances N]``
+[--runtime onnxruntime] [--scenes 0 1] [--no-vsd] [--min-confidence C] [--redetect-every N] [--max-instances N]
+[--search-frames N]``
 """
 
 from __future__ import annotations
@@ -40,9 +43,12 @@ from hccepose.bop.results import PoseResult, save_results_csv
 from hccepose.evaluate import evaluate_results
 from hccepose.evaluate.pose_errors import add, adi
 from hccepose.inference import Estimator, Tracker, TrackSettings
+from hccepose.inference.tracker import box_iou
 
 METHODS = ("per_frame", "tracker", "tracker_smooth")
 VISIBLE = 0.1
+#: a target no estimate's crop box overlaps by more than this IoU is ``unfollowed``
+UNFOLLOWED_IOU = 0.3
 
 
 def run_method(name: str, estimator: Estimator, frames: list[np.ndarray], K: np.ndarray,
@@ -56,7 +62,8 @@ def run_method(name: str, estimator: Estimator, frames: list[np.ndarray], K: np.
         t0 = time.perf_counter()
         ests = estimator.estimate(frame, K) if tracker is None else tracker.update(frame)
         ms.append((time.perf_counter() - t0) * 1e3)
-        out.append([(e.obj_id, e.R, e.t, e.score, e.track_id) for e in ests if e.has_pose and e.success])
+        out.append([(e.obj_id, e.R, e.t, e.score, e.track_id, e.detection.bbox) for e in ests
+                    if e.has_pose and e.success])
     return out, ms
 
 
@@ -72,10 +79,12 @@ def score(estimates, gts, infos, points, symmetric, diameters) -> dict:
     visible = np.array([[g.visib_fract for g in infos[k]] for k in range(len(gts))])
     err_t = np.full((len(gts), n_inst, 3), np.nan)
     err_R = [[None] * n_inst for _ in gts]
+    unfollowed = np.zeros((len(gts), n_inst), bool)
     ids = np.full((len(gts), n_inst), -1)
     for k, (ests, gt_list) in enumerate(zip(estimates, gts)):
         for j, gt in enumerate(gt_list):
             mine = [e for e in ests if e[0] == gt.obj_id]
+            unfollowed[k, j] = not any(box_iou(e[5], infos[k][j].bbox_visib) > UNFOLLOWED_IOU for e in mine)
             if not mine:
                 continue
             errors = [_error(gt.obj_id, e[1], e[2], gt, points, symmetric) for e in mine]
@@ -94,6 +103,7 @@ def score(estimates, gts, infos, points, symmetric, diameters) -> dict:
                 c = (np.trace(err_R[k][j] @ err_R[k - 1][j].T) - 1) / 2
                 jit_R.append(float(np.degrees(np.arccos(np.clip(c, -1, 1)))))
     return {"add_s_recall": round(float(correct[targets].mean()), 4), "targets": int(targets.sum()),
+            "unfollowed": round(float(unfollowed[targets].mean()), 4),
             "jitter_mm": round(float(np.mean(jit_t)), 3) if jit_t else None,
             "jitter_deg": round(float(np.mean(jit_R)), 3) if jit_R else None,
             "recovery_frames": _recoveries(visible, correct), "id_switches": _switches(ids)}
@@ -141,9 +151,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="the PnP's success floor for both methods (default: the estimator's)")
     p.add_argument("--redetect-every", type=int, default=None, help="TrackSettings.redetect_every (default: its)")
     p.add_argument("--max-instances", type=int, default=None, help="TrackSettings.max_instances (default: its)")
+    p.add_argument("--search-frames", type=int, default=None, help="TrackSettings.search_frames (default: its)")
     args = p.parse_args(argv)
-    tracker_settings = {k: v for k, v in (("redetect_every", args.redetect_every),
-                                          ("max_instances", args.max_instances)) if v is not None}
+    chosen = {"redetect_every": args.redetect_every, "max_instances": args.max_instances,
+              "search_frames": args.search_frames}
+    tracker_settings = {k: v for k, v in chosen.items() if v is not None}
     load0 = os.getloadavg()
     ds = BopDataset(args.dataset)
     split = ds.split(args.split)
@@ -157,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
                     "min_confidence": estimator.settings.pnp.min_confidence,
                     "redetect_every": TrackSettings(**tracker_settings).redetect_every,
                     "max_instances": TrackSettings(**tracker_settings).max_instances,
+                    "search_frames": TrackSettings(**tracker_settings).search_frames,
                     "threads": os.cpu_count()}
     rows: dict[str, list[PoseResult]] = {m: [] for m in METHODS}
     for scene_id in args.scenes if args.scenes is not None else split.scene_ids:
@@ -173,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
             block[m] = {**score(ests, gts, gt_infos, points, symmetric, diameters),
                         "fps": round(1e3 * len(ms) / sum(ms), 2), "median_ms": round(float(np.median(ms)), 2)}
             rows[m] += [PoseResult(scene_id, im, o, s, R, t, ms[k] / 1e3) for k, im in enumerate(ids)
-                        for (o, R, t, s, _) in ests[k]]
+                        for (o, R, t, s, _, _) in ests[k]]
         for m in ("tracker", "tracker_smooth"):
             base, mine = block["per_frame"], block[m]
             mine["jitter_ratio_mm"] = None if not (base["jitter_mm"] and mine["jitter_mm"]) else \

@@ -262,7 +262,7 @@ class Tracker:
         """The detector's boxes that belong to no kept track: lost tracks re-found, then new tracks."""
         s = self.settings
         dets = [d for d in self.estimator.detect(frame) if d.obj_id in self.obj_ids and d.score >= s.min_score]
-        dets = [d for d in dets if not any(j.detection.obj_id == d.obj_id and _iou(j.detection.bbox, d.bbox)
+        dets = [d for d in dets if not any(j.detection.obj_id == d.obj_id and box_iou(j.detection.bbox, d.bbox)
                                            > _OWNED_IOU for j in tracked)]
         jobs = []
         for obj_id in self.obj_ids:
@@ -327,7 +327,7 @@ class Tracker:
         for i, a in enumerate(ranked):
             for b in ranked[i + 1:]:
                 if a.obj_id == b.obj_id and a.track_id not in dropped and b.track_id not in dropped and \
-                        _iou(by_id[a.track_id].box, by_id[b.track_id].box) > self.settings.duplicate_iou:
+                        box_iou(by_id[a.track_id].box, by_id[b.track_id].box) > self.settings.duplicate_iou:
                     dropped.add(b.track_id)
         for tid in dropped:
             tr = by_id[tid]
@@ -359,7 +359,7 @@ def _mask_box(est: PoseEstimate) -> tuple[float, float, float, float] | None:
     return float(x), float(y), float(w + 1), float(h + 1)
 
 
-def _iou(a, b) -> float:
+def box_iou(a, b) -> float:
     """Intersection over union of two [x, y, w, h] boxes (0 when either is None)."""
     if a is None or b is None:
         return 0.0
