@@ -76,22 +76,21 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    rows, base = [], {}
+    rows, base = [], {}  # base: network -> (steps/s, batch) of its first variant, the demo's settings
     for network, batch, side, cl in VARIANTS:
         steps = args.steps if network == "pose" else max(args.steps // 2, 1)
         rate = steps_per_s(network, batch, side, cl, steps, args.warmup)
-        base.setdefault(network, rate)
+        base_rate, base_batch = base.setdefault(network, (rate, batch))
         rows.append({"network": network, "batch": batch, "side": side, "channels_last": cl, "compiled": False,
-                     "steps_per_s": round(rate, 3), "over_baseline": round(rate / base[network], 3),
-                     "samples_per_s_over_baseline": round(rate * batch / (base[network] * VARIANTS[
-                         0 if network == "pose" else 4][1]), 3)})
+                     "steps_per_s": round(rate, 3), "over_baseline": round(rate / base_rate, 3),
+                     "samples_per_s_over_baseline": round(rate * batch / (base_rate * base_batch), 3)})
     if args.compile:
-        for network, batch, side, cl in (VARIANTS[0], VARIANTS[4]):
+        for network, batch, side, cl in [next(v for v in VARIANTS if v[0] == n) for n in base]:
             t0 = time.perf_counter()
             steps = args.steps if network == "pose" else max(args.steps // 2, 1)
             rate = steps_per_s(network, batch, side, cl, steps, args.warmup, compiled=True)
             rows.append({"network": network, "batch": batch, "side": side, "channels_last": cl, "compiled": True,
-                         "steps_per_s": round(rate, 3), "over_baseline": round(rate / base[network], 3),
+                         "steps_per_s": round(rate, 3), "over_baseline": round(rate / base[network][0], 3),
                          "seconds_with_compiling": round(time.perf_counter() - t0, 1)})
     print(json.dumps({"cpu": cpu_record(args.threads), "torch": torch.__version__, "load": os.getloadavg(),
                       "variants": rows}, indent=1))
