@@ -3,7 +3,7 @@
 ``synth --renderer cycles``); the recipe chosen on the validation splits only. One JSON object on stdout.
 
     python benchmarks/domain.py --out /tmp/hccepose-domain [--recipes raster mix] [--iterations 4000]
-        [--detector-iterations 1000] [--cycles-train-scenes 10] [--seed 0]
+        [--detector-iterations 1000] [--cycles-train-scenes 10] [--seed 0] [--data-seed 0]
 
 Data (``OUT/data``, each split cached once written): ``raster/`` holds the demo's splits (train_pbr, val, test:
 ``demo.build_dataset``); ``cycles/`` the same object rendered by Cycles (``--cycles-train-scenes`` train scenes
@@ -20,6 +20,9 @@ its settings and seed) and is scored by ``pipeline.run_scoring`` (the detector's
 with GT boxes, ADD(-S), RGB-D AR) on ``val`` of both renderers, then on ``test`` of both. ``chosen`` is the
 recipe with the best mean val AR over the two renderers, picked before any test score is read. ``drop``:
 own renderer's test minus the other's (for ``mix``: raster test minus Cycles test).
+
+``--seed`` seeds the trainings (runs under ``OUT/seedS``); the data come from ``--data-seed``, so runs of
+several seeds on one ``--out`` share one set of splits.
 
 Needs the ``pbr`` extra (bpy). Recipes are independent: run ``--recipes raster`` and ``--recipes mix`` as
 separate jobs (a SLURM array, two machines) on one shared ``--out``; a last run without new work summarises.
@@ -43,12 +46,12 @@ def log(message: str) -> None:
     print(f"[domain {time.strftime('%H:%M:%S')}] {message}", file=sys.stderr, flush=True)
 
 
-def demo_config(args: argparse.Namespace, out: Path):  # noqa: ANN201
+def demo_config(args: argparse.Namespace, out: Path, seed: int):  # noqa: ANN201
     from hccepose.demo import DemoConfig
 
     return DemoConfig(out=str(out), iterations=args.iterations, detector_iterations=args.detector_iterations,
                       train_scenes=args.train_scenes, val_scenes=args.val_scenes, test_scenes=args.test_scenes,
-                      seed=args.seed, threads=args.threads, progress=False)
+                      seed=seed, threads=args.threads, progress=False)
 
 
 def split_done(split_dir: Path) -> bool:
@@ -134,7 +137,8 @@ def main() -> None:
     ap.add_argument("--out", default="/tmp/hccepose-domain")
     ap.add_argument("--recipes", nargs="+", choices=("raster", "mix", "cycles"), default=["raster", "mix"])
     ap.add_argument("--object", default=None, help="built-in object (default: the demo's)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="the trainings' seed")
+    ap.add_argument("--data-seed", type=int, default=0, help="the splits' seed (shared by every --seed)")
     ap.add_argument("--iterations", type=int, default=4000, help="pose training steps (the demo's)")
     ap.add_argument("--detector-iterations", type=int, default=1000, help="detector training steps (the demo's)")
     ap.add_argument("--train-scenes", type=int, default=40, help="train scenes of every recipe (the demo's)")
@@ -154,11 +158,11 @@ def main() -> None:
     out = Path(args.out)
     data = out / "data"
     obj = args.object or default_object()
-    cfg = demo_config(args, out)
+    data_cfg, cfg = demo_config(args, out, args.data_seed), demo_config(args, out, args.seed)
     t0 = time.perf_counter()
     log("raster splits (the demo's)")
-    build_dataset(cfg, obj, data / "raster")
-    make_cycles(cfg, obj, data / "cycles", args.cycles_train_scenes, args.samples)
+    build_dataset(data_cfg, obj, data / "raster")
+    make_cycles(data_cfg, obj, data / "cycles", args.cycles_train_scenes, args.samples)
     data_s = time.perf_counter() - t0
     results: dict = {}
     for name in args.recipes:
@@ -175,7 +179,7 @@ def main() -> None:
         own, other = ("cycles", "raster") if name == "cycles" else ("raster", "cycles")
         record["drop"] = {k: None if record["test"][own][k] is None or record["test"][other][k] is None else
                           round(record["test"][own][k] - record["test"][other][k], 4) for k in record["test"][own]}
-    print(json.dumps({"object": obj, "seed": args.seed, "iterations": args.iterations,
+    print(json.dumps({"object": obj, "seed": args.seed, "data_seed": args.data_seed, "iterations": args.iterations,
                       "detector_iterations": args.detector_iterations, "train_scenes": args.train_scenes,
                       "cycles_train_scenes": args.cycles_train_scenes, "samples": args.samples,
                       "chosen_on_val": chosen, "recipes": results, "data_s": round(data_s, 1),
