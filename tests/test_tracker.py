@@ -14,7 +14,7 @@ from hccepose.core.model_info import ModelInfo
 from hccepose.core.se3filter import so3_exp
 from hccepose.detect.boxes import BoxDetection
 from hccepose.inference.poses import PoseEstimate
-from hccepose.inference.tracker import Tracker, TrackSettings
+from hccepose.inference.tracker import Tracker, TrackSettings, box_iou
 
 K = np.array([[500.0, 0.0, 160.0], [0.0, 500.0, 120.0], [0.0, 0.0, 1.0]])
 W, H = 320, 240
@@ -33,6 +33,7 @@ class FakeEstimator:
 
     frames: list[list[tuple[int, np.ndarray, np.ndarray, bool]]]
     noise: tuple[float, float] = (0.0, 0.0)
+    fit: bool = False  # the pose's x off by 30 mm * (1 - IoU of crop and true box), confidence 0.9 * IoU
     frame: int = 0
     detect_calls: list[int] = field(default_factory=list)
     boxes_seen: list[list[BoxDetection]] = field(default_factory=list)
@@ -75,10 +76,12 @@ class FakeEstimator:
             R, t = best
             R = so3_exp(self.rng.normal(0, self.noise[0], 3)) @ R
             t = t + self.rng.normal(0, self.noise[1], 3)
+            fit = box_iou(det.bbox, self._box(*best)) if self.fit else 1.0
+            t = t + np.array([30.0 * (1.0 - fit), 0.0, 0.0])
             mask = np.zeros((H, W), bool)
             bx, by, bw, bh = (int(round(v)) for v in self._box(*best))
             mask[max(by, 0):by + bh, max(bx, 0):bx + bw] = True
-            out.append(_estimate(det, R, t, True, 0.9, mask))
+            out.append(_estimate(det, R, t, True, 0.9 * fit, mask))
         return out
 
 
@@ -117,6 +120,19 @@ def test_the_detector_runs_on_the_first_frame_only_and_crops_follow_the_pose():
     est = FakeEstimator(frames)
     _, out = _run(est, 12)  # the default: also every redetect_every (5) frames; the kept track owns its box
     assert est.detect_calls == [0, 5, 10] and all(len(o) == 1 and o[0].track_id == 0 for o in out)
+
+
+def test_on_a_detector_frame_a_track_keeps_the_more_confident_of_its_crop_and_the_detectors_box():
+    frames = [[(1, _rot(k), np.array([-40.0 + 4 * k, 10.0, 600.0]), True)] for k in range(12)]
+    est = FakeEstimator(frames, fit=True)  # the grown crop fits worse than the detector's tight box
+    _, out = _run(est, 12)
+    assert est.detect_calls == [0, 5, 10]
+    assert [len(b) for b in est.boxes_seen] == [1, 1, 1, 1, 1, 2, 1, 1, 1, 1, 2, 1]  # both crops on 5 and 10
+    assert all(len(o) == 1 and o[0].track_id == 0 for o in out)
+    for k, o in enumerate(out):
+        exact = k in (0, 5, 10)  # the detector's box: the better fit, its pose exact
+        assert (o[0].detection.source == "detector") == exact, k
+        assert np.allclose(o[0].t, frames[k][0][2]) == exact, k
 
 
 def test_an_instance_whose_first_pose_failed_is_found_by_the_periodic_detector():
@@ -158,6 +174,17 @@ def test_a_full_occlusion_is_lost_then_recovered_with_the_same_id():
         tracker2.update(np.zeros((H, W, 3), np.uint8))
         states.append(tracker2.states()[0]["state"])
     assert states == ["tracked"] * 5 + ["coasting", "lost"]
+
+
+def test_a_re_found_track_takes_no_velocity_from_the_jump_while_it_was_lost():
+    # hidden on frames 3-6 while it moves 60 mm (50 px) at once, then still: re-found on frame 7
+    frames = [[(1, np.eye(3), np.array([-30.0 if k < 5 else 30.0, 0.0, 600.0]), not 3 <= k <= 6)] for k in range(10)]
+    est = FakeEstimator(frames)
+    _, out = _run(est, 10, lost_after=2, redetect_every=0)
+    assert [o[0].track_id for o in out if o] == [0] * 6
+    side = est._box(np.eye(3), frames[9][0][2])[2]
+    crop = est.boxes_seen[-2][0]  # frame 8's (frames 5 and 6 had no box): frame 7's box grown by box_margin only
+    assert crop.source == "tracker" and crop.bbox[2] == pytest.approx(1.1 * side, abs=1.0)
 
 
 def test_two_instances_that_pass_each_other_keep_their_ids():

@@ -8,11 +8,14 @@
    since the frame before, is the crop's box: the detector is skipped.
 2. The detector runs on the first frame, while an object has no kept track, for ``search_frames`` frames after
    a track is lost, and every ``redetect_every`` frames (an instance the detector saw while its pose failed
-   gets another chance, a lost one that came back is found). Its boxes that overlap a kept track are dropped;
-   the others re-find lost tracks of their object (nearest box centre first, one each) or start new ones (up
-   to ``max_instances`` tracks per object, lost ones included).
+   gets another chance, a lost one that came back is found). A box that overlaps a kept track's crop (IoU >
+   ``_OWNED_IOU``; one box per track, the best overlap) is that track's second crop; the other boxes re-find
+   lost tracks of their object (nearest box centre first, one each) or start new ones (up to
+   ``max_instances`` tracks per object, lost ones included).
 3. One :meth:`Estimator.estimate` call for all boxes, each PnP seeded with its track's predicted pose
-   (``priors``; with depth, the ICP starts from it when the PnP finds none).
+   (``priors``; with depth, the ICP starts from it when the PnP finds none). Of a track's two crops the pose
+   that passes the gate with the higher confidence is the track's (a crop drifted off the instance is
+   corrected by the detector's box).
 4. The confidence gate: a pose that succeeded (PnP confidence >= the estimator's ``min_confidence``) with
    confidence >= ``keep_confidence`` (default 0: success alone) keeps its track
    ("tracked"); otherwise the track coasts on its prediction ("coasting", no pose returned) and after
@@ -195,7 +198,7 @@ class Tracker:
         estimates = self.estimator.estimate(frame, self.K, [j.detection for j in jobs], depth=depth,
                                             priors=[j.prior for j in jobs]) if jobs else []
         t3 = time.perf_counter()
-        kept = [self._gate(job, est) for job, est in zip(jobs, estimates)]
+        kept = [self._gate(job, est) for job, est in self._best_crops(jobs, estimates)]
         out = self._deduplicate([e for e in kept if e is not None])
         for tr in self.tracks:
             if tr.state != "lost" and tr.last_frame < self.frame_index and not any(j.track is tr for j in jobs):
@@ -262,11 +265,16 @@ class Tracker:
         """The detector's boxes that belong to no kept track: lost tracks re-found, then new tracks."""
         s = self.settings
         dets = [d for d in self.estimator.detect(frame) if d.obj_id in self.obj_ids and d.score >= s.min_score]
-        dets = [d for d in dets if not any(j.detection.obj_id == d.obj_id and box_iou(j.detection.bbox, d.bbox)
-                                           > _OWNED_IOU for j in tracked)]
         jobs = []
         for obj_id in self.obj_ids:
             mine = sorted((d for d in dets if d.obj_id == obj_id), key=lambda d: -d.score)
+            own = [j for j in tracked if j.detection.obj_id == obj_id]
+            if mine and own:  # a kept track's box: its second crop; the other boxes on kept tracks: dropped
+                iou = np.array([[box_iou(j.detection.bbox, d.bbox) for d in mine] for j in own])
+                for r, c in zip(*linear_sum_assignment(-iou)):
+                    if iou[r, c] > _OWNED_IOU:
+                        jobs.append(_Job(mine[c], own[r].track, own[r].prior))
+                mine = [d for c, d in enumerate(mine) if not np.any(iou[:, c] > _OWNED_IOU)]
             lost = [tr for tr in self.tracks if tr.obj_id == obj_id and tr.state == "lost"]
             taken: set[int] = set()
             if mine and lost:
@@ -281,30 +289,51 @@ class Tracker:
                     room -= 1
         return jobs
 
+    def _passes(self, est: PoseEstimate) -> bool:
+        return bool(est.has_pose and est.success and est.confidence >= self.settings.keep_confidence)
+
+    def _best_crops(self, jobs: list[_Job], estimates: list[PoseEstimate]) -> list[tuple[_Job, PoseEstimate]]:
+        """One (job, estimate) per track: of a kept track's own crop and the detector's box, the pose that passes
+        the gate with the higher confidence (the own crop when neither passes); new-track jobs as they are."""
+        best: dict[int, tuple[_Job, PoseEstimate]] = {}
+        out: list[tuple[_Job, PoseEstimate]] = []
+        for job, est in zip(jobs, estimates):
+            if job.track is None:
+                out.append((job, est))
+                continue
+            key = id(job.track)
+            if key in best:
+                other = best[key][1]
+                if (self._passes(est), est.confidence) <= (self._passes(other), other.confidence):
+                    continue
+            best[key] = (job, est)
+        return list(best.values()) + out
+
     def _gate(self, job: _Job, est: PoseEstimate) -> PoseEstimate | None:
         """Keep or miss the job's track with this estimate (a new track only when it passes)."""
-        ok = est.has_pose and est.success and est.confidence >= self.settings.keep_confidence
         tr = job.track
-        if not ok:
+        if not self._passes(est):
             if tr is not None and tr.state != "lost":
                 self._miss(tr)
             return None
-        if tr is None:
+        created = tr is None
+        if created:
             tr = Track(self._next_id, est.obj_id, self._new_filter())
             self._next_id += 1
             self.tracks.append(tr)
-        elif tr.state == "lost":
+        was_lost = tr.state == "lost"
+        if was_lost:
             tr.filter = self._new_filter()  # the velocity before the loss is stale
         gap = max(self.frame_index - tr.last_frame, 1) if tr.filter.updates else 1
         R_f, t_f = tr.filter.update(est.R, est.t, gap)
         if self.settings.smooth:
             est.R, est.t = R_f, t_f
         old = tr.box
-        tr.before = None if job.track is None else tuple(getattr(tr, name) for name in _STATE_FIELDS)
+        tr.before = None if created else tuple(getattr(tr, name) for name in _STATE_FIELDS)
         tr.R, tr.t, tr.confidence, tr.state, tr.misses, tr.last_frame = est.R, est.t, est.confidence, "tracked", 0, \
             self.frame_index
         tr.box = _mask_box(est) or self.project_box(tr.obj_id, est.R, est.t) or est.detection.bbox
-        if old is not None and job.track is not None and job.track.state != "lost":
+        if old is not None and not created and not was_lost:  # the motion of a re-found track is not a velocity
             tr.motion_px = _centre_distance(old, tr.box) / gap
         est.track_id = tr.track_id
         return est
