@@ -22,7 +22,7 @@ checkpoints and the detector. Per scene, in frame (im_id) order, three methods r
 
 Usage: ``python benchmarks/track.py --dataset DIR [--split test] --checkpoints RUN --detector RUN
 [--runtime onnxruntime] [--scenes 0 1] [--no-vsd] [--min-confidence C] [--redetect-every N] [--max-instances N]
-[--search-frames N]``
+[--search-frames N] [--box-margin M] [--min-score S]``
 """
 
 from __future__ import annotations
@@ -152,9 +152,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--redetect-every", type=int, default=None, help="TrackSettings.redetect_every (default: its)")
     p.add_argument("--max-instances", type=int, default=None, help="TrackSettings.max_instances (default: its)")
     p.add_argument("--search-frames", type=int, default=None, help="TrackSettings.search_frames (default: its)")
+    p.add_argument("--box-margin", type=float, default=None, help="TrackSettings.box_margin (default: its)")
+    p.add_argument("--min-score", type=float, default=None, help="TrackSettings.min_score (default: its)")
     args = p.parse_args(argv)
     chosen = {"redetect_every": args.redetect_every, "max_instances": args.max_instances,
-              "search_frames": args.search_frames}
+              "search_frames": args.search_frames, "box_margin": args.box_margin, "min_score": args.min_score}
     tracker_settings = {k: v for k, v in chosen.items() if v is not None}
     load0 = os.getloadavg()
     ds = BopDataset(args.dataset)
@@ -170,6 +172,8 @@ def main(argv: list[str] | None = None) -> int:
                     "redetect_every": TrackSettings(**tracker_settings).redetect_every,
                     "max_instances": TrackSettings(**tracker_settings).max_instances,
                     "search_frames": TrackSettings(**tracker_settings).search_frames,
+                    "box_margin": TrackSettings(**tracker_settings).box_margin,
+                    "min_score": TrackSettings(**tracker_settings).min_score,
                     "threads": os.cpu_count()}
     rows: dict[str, list[PoseResult]] = {m: [] for m in METHODS}
     for scene_id in args.scenes if args.scenes is not None else split.scene_ids:

@@ -87,7 +87,8 @@ class FakeEstimator:
 
 def _estimate(det, R, t, success, conf, mask):
     empty = np.zeros((2, 2))
-    return PoseEstimate(det.obj_id, R, t, conf, success, "", 0, conf, det, None, empty, empty, empty, empty, mask)
+    return PoseEstimate(det.obj_id, R, t, det.score * conf, success, "", 0, conf, det, None, empty, empty, empty, empty,
+                        mask)
 
 
 def _rot(k):
@@ -135,6 +136,15 @@ def test_on_a_detector_frame_a_track_keeps_the_more_confident_of_its_crop_and_th
         assert np.allclose(o[0].t, frames[k][0][2]) == exact, k
 
 
+def test_a_tracks_poses_keep_the_score_of_the_detector_box_it_came_from():
+    frames = [[(1, _rot(k), np.array([-40.0 + 4 * k, 10.0, 600.0]), True)] for k in range(8)]
+    est = FakeEstimator(frames)
+    orig = est.detect
+    est.detect = lambda image: [BoxDetection(d.obj_id, d.bbox, 0.4 if est.frame < 5 else 0.8) for d in orig(image)]
+    _, out = _run(est, 8)  # the detector on frames 0 and 5; confidence 0.9
+    assert [round(o[0].score, 6) for o in out] == [0.36] * 5 + [0.72] * 3
+
+
 def test_an_instance_whose_first_pose_failed_is_found_by_the_periodic_detector():
     frames = [[(1, _rot(k), np.array([-40.0, 0.0, 600.0]), True), (1, _rot(k), np.array([40.0, 0.0, 600.0]), k >= 1)]
               for k in range(8)]
@@ -180,11 +190,11 @@ def test_a_re_found_track_takes_no_velocity_from_the_jump_while_it_was_lost():
     # hidden on frames 3-6 while it moves 60 mm (50 px) at once, then still: re-found on frame 7
     frames = [[(1, np.eye(3), np.array([-30.0 if k < 5 else 30.0, 0.0, 600.0]), not 3 <= k <= 6)] for k in range(10)]
     est = FakeEstimator(frames)
-    _, out = _run(est, 10, lost_after=2, redetect_every=0)
+    _, out = _run(est, 10, lost_after=2, redetect_every=0, box_margin=0.0)
     assert [o[0].track_id for o in out if o] == [0] * 6
     side = est._box(np.eye(3), frames[9][0][2])[2]
     crop = est.boxes_seen[-2][0]  # frame 8's (frames 5 and 6 had no box): frame 7's box grown by box_margin only
-    assert crop.source == "tracker" and crop.bbox[2] == pytest.approx(1.1 * side, abs=1.0)
+    assert crop.source == "tracker" and crop.bbox[2] == pytest.approx(side, abs=1.0)
 
 
 def test_two_instances_that_pass_each_other_keep_their_ids():

@@ -25,7 +25,9 @@
    dropped if it began this frame, else it goes back to where it was before this frame and is lost (two
    instances that pass each other keep their ids: the detector re-finds the hidden one there).
 5. With ``smooth`` the returned pose is the filter's (gains ``smooth_rotation``, ``smooth_translation``,
-   ``smooth_velocity``), else the measured one (the filter still predicts the next crop).
+   ``smooth_velocity``), else the measured one (the filter still predicts the next crop). Its ``score`` is, as
+   the per-frame estimator's, a detector score times the PnP confidence: the score of the detector box the
+   track's pose last came from (a track begun on a weak box stays ranked low in a BOP CSV).
 """
 
 from __future__ import annotations
@@ -54,7 +56,8 @@ _OWNED_IOU = 0.3
 #: a box narrower or lower than this (pixels, inside the image) gives no crop
 _MIN_BOX_PX = 4.0
 #: the Track fields a duplicate's track gets back (Tracker._deduplicate)
-_STATE_FIELDS = ("R", "t", "box", "confidence", "last_frame", "motion_px", "state", "misses", "lost_frame")
+_STATE_FIELDS = ("R", "t", "box", "confidence", "last_frame", "motion_px", "state", "misses", "lost_frame",
+                 "detector_score")
 
 
 @dataclass(frozen=True)
@@ -64,12 +67,13 @@ class TrackSettings:
     obj_ids: tuple[int, ...] | None = setting(None, help="objects to track (default: every object the "
                                                          "estimator has a network for)", min=1)
     max_instances: int = setting(8, help="tracks per object (instances followed at once, lost ones included)", min=1)
-    min_score: float = setting(0.3, help="detector boxes below this score start or re-find no track", min=0, max=1)
+    min_score: float = setting(0.1, help="detector boxes below this score start or re-find no track", min=0, max=1)
     keep_confidence: float = setting(0.0, help="a pose whose PnP confidence is below this is a miss (besides "
                                               "the PnP's own min_confidence: a pose must succeed)", min=0, max=1)
     lost_after: int = setting(2, help="misses in a row after which a track is lost (the detector looks for it)",
                               min=1)
-    box_margin: float = setting(0.05, help="the projected box grown by this share of its size on each side", min=0)
+    box_margin: float = setting(0.0, help="the predicted box grown by this share of its size on each side (0: the "
+                                          "crop as tight as the training crops' boxes)", min=0)
     motion_margin: float = setting(1.0, help="... and by this many times its centre's motion since the frame "
                                              "before", min=0)
     redetect_every: int = setting(5, help="run the detector every this many frames even when every track is kept "
@@ -106,6 +110,7 @@ class Track:
     misses: int = 0
     motion_px: float = 0.0
     lost_frame: int = -1
+    detector_score: float = 1.0  # the score of the last detector box its pose came from
     before: tuple | None = None  # _STATE_FIELDS before this frame's update (None: the track began this frame)
 
     def record(self) -> dict[str, Any]:
@@ -238,7 +243,7 @@ class Tracker:
         grown = self._clip((box[0] - dx, box[1] - dy, box[2] + 2 * dx, box[3] + 2 * dy))
         if grown is None:
             return None
-        return _Job(BoxDetection(tr.obj_id, grown, 1.0, "tracker"), tr, (R, t))
+        return _Job(BoxDetection(tr.obj_id, grown, tr.detector_score, "tracker"), tr, (R, t))
 
     def project_box(self, obj_id: int, R: np.ndarray, t: np.ndarray) -> tuple[float, float, float, float] | None:
         """The image box [x, y, w, h] of the object's models_info box at pose (R, t), None behind the camera."""
@@ -294,7 +299,7 @@ class Tracker:
 
     def _best_crops(self, jobs: list[_Job], estimates: list[PoseEstimate]) -> list[tuple[_Job, PoseEstimate]]:
         """One (job, estimate) per track: of a kept track's own crop and the detector's box, the pose that passes
-        the gate with the higher confidence (the own crop when neither passes); new-track jobs as they are."""
+        the gate with the higher confidence (the detector's on a tie); new-track jobs as they are."""
         best: dict[int, tuple[_Job, PoseEstimate]] = {}
         out: list[tuple[_Job, PoseEstimate]] = []
         for job, est in zip(jobs, estimates):
@@ -304,7 +309,7 @@ class Tracker:
             key = id(job.track)
             if key in best:
                 other = best[key][1]
-                if (self._passes(est), est.confidence) <= (self._passes(other), other.confidence):
+                if (self._passes(est), est.confidence) < (self._passes(other), other.confidence):
                     continue
             best[key] = (job, est)
         return list(best.values()) + out
@@ -333,6 +338,8 @@ class Tracker:
         tr.R, tr.t, tr.confidence, tr.state, tr.misses, tr.last_frame = est.R, est.t, est.confidence, "tracked", 0, \
             self.frame_index
         tr.box = _mask_box(est) or self.project_box(tr.obj_id, est.R, est.t) or est.detection.bbox
+        if est.detection.source != "tracker":
+            tr.detector_score = est.detection.score
         if old is not None and not created and not was_lost:  # the motion of a re-found track is not a velocity
             tr.motion_px = _centre_distance(old, tr.box) / gap
         est.track_id = tr.track_id

@@ -210,8 +210,8 @@ def compose(recipe_name: str | None = None, file: str | Path | None = None, chan
 
 # ------------------------------------------------------------------------------------------------ detector
 
-#: default training steps per detector preset: cpu sized to about 6 minutes on 2 idle cores
-#: (benchmarks/detector.py measures time and AP); gpu a longer schedule at full resolution
+#: default training steps per detector preset: cpu sized to about 6 minutes on 2 idle cores of a bf16 CPU
+#: (about 18 on AVX2 only; benchmarks/detector.py measures time and AP); gpu a longer schedule at full resolution
 PRESET_ITERATIONS = {"cpu": 1000, "gpu": 10000}
 
 
@@ -228,8 +228,8 @@ class DetectorTrainConfig:
     obj_ids: tuple[int, ...] | None = setting(None, help="objects (classes) (default: all of the dataset)")
     preset: str = setting("cpu", help="cpu: half resolution, learns within minutes; gpu: full resolution, "
                                       "ResNet34", choices=DETECTOR_PRESETS)
-    iterations: int | None = setting(None, help="training steps (default: the preset's: cpu 1000, under 6 min on "
-                                                "2 idle cores; gpu 10000)", min=1)
+    iterations: int | None = setting(None, help="training steps (default: the preset's: cpu 1000, about 6 min on "
+                                                "2 idle cores with bf16, 18 on AVX2 only; gpu 10000)", min=1)
     minutes: float | None = setting(None, help="time budget: stop (and checkpoint) after M minutes", above=0)
     batch_size: int = setting(16, help="batch size per process", min=1)
     lr: float = setting(2e-3, help="Adam learning rate", above=0)
