@@ -21,6 +21,9 @@ with GT boxes, ADD(-S), RGB-D AR) on ``val`` of both renderers, then on ``test``
 recipe with the best mean val AR over the two renderers, picked before any test score is read. ``drop``:
 own renderer's test minus the other's (for ``mix``: raster test minus Cycles test).
 
+``--strategies f`` also scores each recipe's test splits with the front surface's correspondences only (the
+paper's f against the method's bfu), from the same boxes (``strategy``).
+
 ``--seed`` seeds the trainings (runs under ``OUT/seedS``); the data come from ``--data-seed``, so runs of
 several seeds on one ``--out`` share one set of splits.
 
@@ -132,6 +135,31 @@ def score(run: Path, dataset: Path, split: str, out: Path, threads: str) -> dict
     return headline(json.loads(scores_file.read_text()))
 
 
+def score_strategy(run: Path, dataset: Path, split: str, scored: Path, strategy: str, threads: str) -> dict:
+    """AR (our boxes / GT boxes) and ADD(-S) of the run's networks with the PnP's correspondences from
+    ``strategy`` (f, b or bf instead of the method's bfu), from the boxes the bfu scoring in ``scored`` used."""
+    from hccepose.evaluate.api import evaluate_results, write_scores
+    from hccepose.inference.config import PredictConfig
+    from hccepose.inference.predict import predict_split
+    from hccepose.model.checkpoint_files import LAST_CHECKPOINT
+
+    out = scored / f"strategy-{strategy}"
+    scores_file = out / "scores.json"
+    if not scores_file.is_file():
+        log(f"scoring {run.name} on {dataset.name}/{split} with strategy {strategy}")
+        common = {"dataset": str(dataset), "split": split, "checkpoints": [str(run / "run" / LAST_CHECKPOINT)],
+                  "threads": threads, "progress": False, "strategy": strategy, "coords": False}
+        runs = {"detections": predict_split(PredictConfig.from_dict({
+                    **common, "out": str(out / "predictions"),
+                    "detections": str(scored / "detections" / f"{split}.json")})),
+                "oracle": predict_split(PredictConfig.from_dict({**common, "out": str(out / "predictions_oracle"),
+                                                                 "gt_boxes": True}))}
+        scores = {k: evaluate_results(dataset, split, r.results_csv, progress=False) for k, r in runs.items()}
+        write_scores(scores_file, {**scores["detections"], "oracle_gt_boxes": scores["oracle"]})
+    block = headline(json.loads(scores_file.read_text()))
+    return {k: block[k] for k in ("AR", "AR_oracle", "ADD_S")}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="/tmp/hccepose-domain")
@@ -148,6 +176,9 @@ def main() -> None:
     ap.add_argument("--test-scenes", type=int, default=8)
     ap.add_argument("--samples", type=int, default=2, help="Cycles samples per pixel (denoised)")
     ap.add_argument("--threads", default="2")
+    ap.add_argument("--strategies", nargs="*", choices=("f", "b", "bf"), default=[],
+                    help="also score each recipe's test splits with these correspondence strategies (the paper's "
+                         "strategy ablation; bfu is the method's, scored anyway)")
     args = ap.parse_args()
     result_stream = os.fdopen(os.dup(1), "w")  # the JSON; everything else (Blender's log included) to stderr
     os.dup2(2, 1)
@@ -176,6 +207,10 @@ def main() -> None:
     for name, record in results.items():
         run = out / f"seed{args.seed}" / name
         record["test"] = {r: score(run, data / r, "test", run / f"test-{r}", args.threads) for r in RENDERERS}
+        if args.strategies:
+            record["strategy"] = {r: {"bfu": {k: record["test"][r][k] for k in ("AR", "AR_oracle", "ADD_S")},
+                                      **{st: score_strategy(run, data / r, "test", run / f"test-{r}", st, args.threads)
+                                         for st in args.strategies}} for r in RENDERERS}
         own, other = ("cycles", "raster") if name == "cycles" else ("raster", "cycles")
         record["drop"] = {k: None if record["test"][own][k] is None or record["test"][other][k] is None else
                           round(record["test"][own][k] - record["test"][other][k], 4) for k in record["test"][own]}
