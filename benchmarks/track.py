@@ -169,11 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     estimator = Estimator.from_checkpoints(args.checkpoints, detector=args.detector, runtime=args.runtime, **extra)
     report: dict = {"dataset": args.dataset, "split": args.split, "runtime": args.runtime, "scenes": {},
                     "min_confidence": estimator.settings.pnp.min_confidence,
-                    "redetect_every": TrackSettings(**tracker_settings).redetect_every,
-                    "max_instances": TrackSettings(**tracker_settings).max_instances,
-                    "search_frames": TrackSettings(**tracker_settings).search_frames,
-                    "box_margin": TrackSettings(**tracker_settings).box_margin,
-                    "min_score": TrackSettings(**tracker_settings).min_score,
+                    **{k: getattr(TrackSettings(**tracker_settings), k) for k in chosen},
                     "threads": os.cpu_count()}
     rows: dict[str, list[PoseResult]] = {m: [] for m in METHODS}
     for scene_id in args.scenes if args.scenes is not None else split.scene_ids:

@@ -267,7 +267,7 @@ class Tracker:
         return x0, y0, x1 - x0, y1 - y0
 
     def _detector_jobs(self, frame: np.ndarray, tracked: list[_Job]) -> list[_Job]:
-        """The detector's boxes that belong to no kept track: lost tracks re-found, then new tracks."""
+        """The detector's boxes as jobs: a kept track's second crop, lost tracks re-found, then new tracks."""
         s = self.settings
         dets = [d for d in self.estimator.detect(frame) if d.obj_id in self.obj_ids and d.score >= s.min_score]
         jobs = []
@@ -300,18 +300,17 @@ class Tracker:
     def _best_crops(self, jobs: list[_Job], estimates: list[PoseEstimate]) -> list[tuple[_Job, PoseEstimate]]:
         """One (job, estimate) per track: of a kept track's own crop and the detector's box, the pose that passes
         the gate with the higher confidence (the detector's on a tie); new-track jobs as they are."""
-        best: dict[int, tuple[_Job, PoseEstimate]] = {}
+        best: dict[Track, tuple[_Job, PoseEstimate]] = {}
         out: list[tuple[_Job, PoseEstimate]] = []
         for job, est in zip(jobs, estimates):
             if job.track is None:
                 out.append((job, est))
                 continue
-            key = id(job.track)
-            if key in best:
-                other = best[key][1]
+            if job.track in best:
+                other = best[job.track][1]
                 if (self._passes(est), est.confidence) < (self._passes(other), other.confidence):
                     continue
-            best[key] = (job, est)
+            best[job.track] = (job, est)
         return list(best.values()) + out
 
     def _gate(self, job: _Job, est: PoseEstimate) -> PoseEstimate | None:
